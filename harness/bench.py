@@ -4,8 +4,9 @@ Sections (all on this machine, in one process, median of repeats after a warm-up
 
 1. ``fmu_step``: one full communication step of the CollisionObserver FMU through
    fmpy (setReal 3n inputs, doStep, getReal 2n, getBoolean 2n + 3) for the 6R and
-   the 7-DOF model, against the same code called directly
-   (``MomentumObserver.step``), a trivial pythonfmu FMU with the same interface
+   the 7-DOF model (its compiled step, and with ``compiled_kernel = false`` its numpy
+   step), against the same code called directly (``kernel.CompiledStep.step`` and
+   ``MomentumObserver.step``), a trivial pythonfmu FMU with the same interface
    (the wrapper's floor, ``bench_fmu/TrivialSlave.py``) and pinocchio's own calls
    per sample (crba + computeCoriolisMatrix + computeGeneralizedGravity: the
    algorithmic floor). The variants run interleaved, round by round; a ratio is the
@@ -41,10 +42,10 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from cobot_observer_core import ArmModel, ModelError, load_model
+from cobot_observer_core import ArmModel, ModelError, kernel, load_model
 from cobot_observer_core.observer import MomentumObserver, run_offline
 
-from .build import REPO, build_fmu, model_files
+from .build import REPO, build_fmu, compile_kernel, model_files
 from .fmu_host import FmuError, FmuInstance
 
 TRIVIAL_SLAVE = Path(__file__).resolve().parent / "bench_fmu" / "TrivialSlave.py"
@@ -143,9 +144,12 @@ class FmuStepper:
     the trivial FMU on the API every fmpy user calls.)
     """
 
-    def __init__(self, path: Path, name: str, rows: list[list[float]], h: float = 1.0 / RATE):
+    def __init__(self, path: Path, name: str, rows: list[list[float]], h: float = 1.0 / RATE,
+                 parameters: dict | None = None):
         self.inst = FmuInstance(path, name)
-        self.inst.initialize(0.0, 1e7, {})
+        self.inst.initialize(0.0, 1e7, parameters or {})
+        said = [m[-1] for m in self.inst.log if str(m[-1]).startswith("observer step:")]
+        self.observer_step = said[-1] if said else None   # which step the observer FMU runs
         i = self.inst
         self.vin = i.array_vrs("q") + i.array_vrs("qd") + i.array_vrs("tau")
         self.vr = i.array_vrs("r") + i.array_vrs("tau_f")
@@ -189,6 +193,24 @@ def direct_stepper(model: ArmModel, q, qd, tau, h: float = 1.0 / RATE):
             step(k * h, q[i], qd[i], tau[i])
         state["k"] = k0 + steps
     block.observer = obs
+    return block
+
+
+def compiled_stepper(lib, model: ArmModel, q, qd, tau, h: float = 1.0 / RATE):
+    """The FMU's compiled step called directly: copy the sample in, ``CompiledStep.step``."""
+    cs = kernel.CompiledStep(lib, MomentumObserver(model))
+    rows = np.hstack([q, qd, tau])
+    state = {"k": 0}
+    m = len(rows)
+
+    def block(steps: int) -> None:
+        step, inputs = cs.step, cs.io.inputs
+        k0 = state["k"]
+        for k in range(k0, k0 + steps):
+            inputs[:] = rows[k % m]
+            step(k * h)
+        state["k"] = k0 + steps
+    block.step = cs
     return block
 
 
@@ -283,6 +305,7 @@ def profile(block: Callable[[int], None], steps: int, top: int = 15) -> dict:
 # -- sections ------------------------------------------------------------------------------------
 def bench_fmu_step(cfg: BenchConfig, tmp: Path, log) -> tuple[dict, dict]:
     out, profiles = {}, {}
+    lib = kernel.load_library(compile_kernel(tmp / "kernel"))
     for name in MODELS:
         urdf, params = model_files(name)
         model = load_model(urdf, params)
@@ -297,12 +320,18 @@ def bench_fmu_step(cfg: BenchConfig, tmp: Path, log) -> tuple[dict, dict]:
         check(300)
         direct = direct_stepper(model, q, qd, tau)
         direct(300)
+        compiled = compiled_stepper(lib, model, q, qd, tau)
+        compiled(300)
         diff = float(np.max(np.abs(np.asarray(check.outputs()[:n]) - direct.observer.r)))
+        diff_compiled = float(np.max(np.abs(compiled.step.io.r - direct.observer.r)))
         check.close()
         obs_fmu = FmuStepper(fmu, f"bench_{name}", rows)
+        obs_fmu_np = FmuStepper(fmu, f"bench_numpy_{name}", rows, parameters={"compiled_kernel": False})
         triv = FmuStepper(trivial, f"trivial_{name}", rows)
         triv_bulk = FmuStepper(trivial_bulk, f"trivial_bulk_{name}", rows)
-        blocks = {"fmu": obs_fmu, "direct": direct_stepper(model, q, qd, tau), "trivial_fmu": triv,
+        blocks = {"fmu": obs_fmu, "fmu_numpy": obs_fmu_np,
+                  "direct_compiled": compiled_stepper(lib, model, q, qd, tau),
+                  "direct": direct_stepper(model, q, qd, tau), "trivial_fmu": triv,
                   "trivial_bulk_fmu": triv_bulk, "pinocchio": pinocchio_floor(model, q, qd)}
         steps = {k: cfg.fmu_steps for k in blocks}
         steps["pinocchio"] = cfg.fmu_steps * 5          # cheap: more steps for a stable number
@@ -310,27 +339,32 @@ def bench_fmu_step(cfg: BenchConfig, tmp: Path, log) -> tuple[dict, dict]:
         out[name] = {
             "joints": n,
             "interface": {"real_inputs": 3 * n, "real_outputs": 2 * n, "boolean_outputs": 2 * n + 3},
+            "observer_step": obs_fmu.observer_step, "observer_step_numpy": obs_fmu_np.observer_step,
             "fmu_vs_direct_max_abs_diff_r": diff,
+            "compiled_vs_numpy_max_abs_diff_r": diff_compiled,
             **{k: _us(v) for k, v in times.items()},
             "ratios": {"fmu_over_trivial_fmu": ratio(times, "fmu", "trivial_fmu"),
+                       "fmu_numpy_over_trivial_fmu": ratio(times, "fmu_numpy", "trivial_fmu"),
                        "fmu_over_trivial_bulk_fmu": ratio(times, "fmu", "trivial_bulk_fmu"),
-                       "fmu_minus_direct_us": float(np.median(np.subtract(times["fmu"], times["direct"]))
-                                                    * 1e6),
-                       "fmu_over_direct": ratio(times, "fmu", "direct"),
-                       "direct_over_pinocchio": ratio(times, "direct", "pinocchio"),
+                       "fmu_minus_direct_us": float(np.median(np.subtract(times["fmu"],
+                                                                          times["direct_compiled"])) * 1e6),
+                       "fmu_over_direct": ratio(times, "fmu", "direct_compiled"),
+                       "direct_over_pinocchio": ratio(times, "direct_compiled", "pinocchio"),
+                       "direct_numpy_over_pinocchio": ratio(times, "direct", "pinocchio"),
                        "fmu_over_pinocchio": ratio(times, "fmu", "pinocchio")},
         }
         if n == 7:
             profiles["fmu_step_7dof"] = profile(obs_fmu, cfg.profile_steps)
             profiles["direct_step_7dof"] = profile(blocks["direct"], cfg.profile_steps)
         obs_fmu.close()
+        obs_fmu_np.close()
         triv.close()
         triv_bulk.close()
         r = out[name]
-        log(f"fmu step {name}: {r['fmu']['median_us']:.1f} us, "
-            f"trivial {r['trivial_fmu']['median_us']:.1f} us "
-            f"(bulk {r['trivial_bulk_fmu']['median_us']:.1f}), "
-            f"direct {r['direct']['median_us']:.1f} us, "
+        log(f"fmu step {name}: {r['fmu']['median_us']:.1f} us ({r['observer_step']}; numpy step "
+            f"{r['fmu_numpy']['median_us']:.1f} us), trivial {r['trivial_fmu']['median_us']:.1f} us "
+            f"(bulk {r['trivial_bulk_fmu']['median_us']:.1f}), direct compiled "
+            f"{r['direct_compiled']['median_us']:.1f} us, numpy {r['direct']['median_us']:.1f} us, "
             f"pinocchio {r['pinocchio']['median_us']:.2f} us")
     return out, profiles
 
@@ -485,7 +519,8 @@ def targets(res: dict) -> list[dict]:
         {"what": "observer FMU, 7 joints, one full step through fmpy vs trivial pythonfmu FMU "
                  "(wrapper floor)",
          "measured": f7["ratios"]["fmu_over_trivial_fmu"], "unit": "x", "op": "<=", "target": 1.25,
-         "detail": f"{f7['fmu']['median_us']:.1f} us vs {f7['trivial_fmu']['median_us']:.1f} us"},
+         "detail": f"{f7['fmu']['median_us']:.1f} us vs {f7['trivial_fmu']['median_us']:.1f} us "
+                   f"({f7['observer_step']})"},
         {"what": "offline observer, 7 joints, per sample vs pinocchio M, C, G per sample",
          "measured": off["ratio_over_pinocchio"], "unit": "x", "op": "<=", "target": 1.5,
          "detail": f"{off['run_offline']['median_us']:.2f} us vs {off['pinocchio']['median_us']:.2f} us"},
@@ -509,6 +544,9 @@ def targets(res: dict) -> list[dict]:
         ok = r["measured"] <= r["target"] if r["op"] == "<=" else r["measured"] >= r["target"]
         if r["what"].startswith("memory"):
             ok = not mem["grows"]
+        if r["what"].startswith("observer FMU") and not str(f7["observer_step"]).startswith(
+                "observer step: compiled"):
+            ok = False          # the shipped configuration is the compiled step; anything else is a miss
         r["pass"] = bool(ok)
     return rows
 
@@ -582,24 +620,32 @@ def markdown(res: dict, command: str) -> str:
         L.append(f"| {t['what']} | {_fmt(t['measured'])} {t['unit']} | {t['op']} {_fmt(t['target'])} | "
                  f"**{verdict}** | {t['detail']} |")
     L += ["", "## 1. Observer step (1 kHz inputs, median of rounds, µs per step)", "",
-          ("| model | FMU via fmpy | direct `MomentumObserver.step` | trivial pythonfmu FMU | trivial, bulk "
-           "get/set | pinocchio M,C,G | FMU/trivial | FMU/direct | direct/pinocchio | FMU/pinocchio |"),
-          "|---|---|---|---|---|---|---|---|---|---|"]
+          ("| model | FMU via fmpy | FMU, numpy step | direct `CompiledStep.step` | direct "
+           "`MomentumObserver.step` | trivial pythonfmu FMU | trivial, bulk get/set | pinocchio M,C,G | "
+           "FMU/trivial | FMU numpy/trivial | FMU/direct | direct/pinocchio |"),
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in res["fmu_step"].items():
         q = r["ratios"]
         L.append(f"| {name} ({r['joints']} j) | {r['fmu']['median_us']:.1f} | "
+                 f"{r['fmu_numpy']['median_us']:.1f} | {r['direct_compiled']['median_us']:.1f} | "
                  f"{r['direct']['median_us']:.1f} | {r['trivial_fmu']['median_us']:.1f} | "
                  f"{r['trivial_bulk_fmu']['median_us']:.1f} | "
                  f"{r['pinocchio']['median_us']:.2f} | {q['fmu_over_trivial_fmu']:.2f} | "
-                 f"{q['fmu_over_direct']:.2f} | {q['direct_over_pinocchio']:.1f} | "
-                 f"{q['fmu_over_pinocchio']:.1f} |")
+                 f"{q['fmu_numpy_over_trivial_fmu']:.2f} | "
+                 f"{q['fmu_over_direct']:.2f} | {q['direct_over_pinocchio']:.2f} |")
     same = ", ".join(f"{k} {v['fmu_vs_direct_max_abs_diff_r']:.2g} N·m" for k, v in res["fmu_step"].items())
+    same_c = ", ".join(f"{k} {v['compiled_vs_numpy_max_abs_diff_r']:.2g} N·m"
+                       for k, v in res["fmu_step"].items())
     o = res["offline"]
     wrap = ", ".join(f"{k} {v['ratios']['fmu_minus_direct_us']:.1f} µs" for k, v in res["fmu_step"].items())
-    L += ["", (f"FMU and direct call compute the same residual: max |r_FMU - r_direct| = {same}. "
-               f"FMU minus direct call (the wrapper's share, median over rounds): {wrap}. The trivial FMU "
-               "uses pythonfmu's default per-variable getters/setters (the target's floor); the bulk "
-               "variant overrides them with one call per get/set, leaving fmpy + the pythonfmu C wrapper."),
+    step_used = "; ".join(f"{k}: {v['observer_step']}" for k, v in res["fmu_step"].items())
+    L += ["", (f"The observer FMU's log: {step_used}. It computes the residual of the numpy reference: "
+               f"max |r_FMU - r_MomentumObserver| = {same}; the compiled step called directly vs the numpy "
+               f"step: {same_c}. FMU minus its step called directly (the wrapper's share, median over "
+               f"rounds): {wrap}. The trivial FMU uses pythonfmu's default per-variable getters/setters "
+               "(the target's floor); the bulk variant overrides them with one fancy-indexing call per "
+               "get/set, leaving fmpy + the pythonfmu C wrapper. The observer FMU's get/set are bulk, with "
+               "its index arrays cached per request and the inputs written through one slice."),
           "",
           "## 2. Offline observer", "",
           (f"`run_offline`, {o['model']} ({o['joints']} joints), {o['samples']} samples at "

@@ -4,26 +4,32 @@ Each FMU carries its URDF and parameter file in ``resources/model/`` and its
 own copy of the core package under a name unique to the build
 (``cobot_<kind>_<model>_<hash>_core``), so a host can load several of this
 project's FMUs, of different versions or models, in one process.
+
+The observer FMU also carries its compiled step (``resources/kernel/<platform>/``,
+core ``observer_kernel.c`` compiled here with the system C compiler). Without a
+compiler the FMU is still built and runs the numpy observer (a warning says so).
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
+import subprocess
 import sys
+import sysconfig
 import tempfile
-from pathlib import Path
-
-import os
+import warnings
 import zipfile
+from pathlib import Path
 
 import pythonfmu.builder  # noqa: F401  (import the installed pythonfmu, with its binaries, before any
 #                           FMU has run in this process: an FMU's bundled copy has none)
 
 import cobot_observer_core
 import cobot_observer_slaves
-from cobot_observer_core import ModelError, load_model
+from cobot_observer_core import ModelError, kernel, load_model
 from cobot_observer_core.params import Params, load_params, save_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,6 +62,36 @@ def model_files(name: str) -> tuple[Path, Path | None]:
     return models[name]
 
 
+def c_compiler() -> str | None:
+    """$CC, Python's configured compiler, cc or gcc: the first that exists."""
+    for cand in (os.environ.get("CC"), (sysconfig.get_config_var("CC") or "").split(" ")[0], "cc", "gcc"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def compile_kernel(dest_dir: str | Path) -> Path:
+    """Compile the observer's C step into ``dest_dir/<platform>/observer_kernel.so``.
+
+    Raises ModelError (with the compiler's message) if there is no compiler or it fails;
+    the library is checked by loading it (ABI and struct layout).
+    """
+    cc = c_compiler()
+    if cc is None:
+        raise ModelError("no C compiler found (set CC, or install gcc)")
+    out = Path(dest_dir) / kernel.platform_tag() / kernel.LIBRARY_NAME
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [cc, *kernel.CFLAGS, "-o", str(out), str(kernel.SOURCE), "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ModelError(f"compiling {kernel.SOURCE.name} failed: {res.stderr.strip()[:2000]}")
+    try:
+        kernel.load_library(out)
+    except OSError as exc:
+        raise ModelError(f"the compiled kernel does not load: {exc}") from None
+    return out
+
+
 def _identifier(s: str) -> str:
     s = re.sub(r"\W", "_", s)
     return s if s and not s[0].isdigit() else f"m_{s}"
@@ -81,7 +117,9 @@ def build_fmu(kind: str, urdf: str | Path, params: str | Path | None, out_dir: s
     digest.update(urdf.read_bytes())
     digest.update(json.dumps(p.to_dict(), sort_keys=True).encode())
     digest.update(json.dumps(defaults or {}, sort_keys=True).encode())
-    for f in sorted(CORE_DIR.rglob("*.py")) + [SLAVES_DIR / f"{class_name}.py"]:
+    if kind == "observer":      # a build without a compiler must not be reused once there is one
+        digest.update(str(c_compiler()).encode())
+    for f in sorted(CORE_DIR.rglob("*.py")) + sorted(CORE_DIR.rglob("*.c")) + [SLAVES_DIR / f"{class_name}.py"]:
         digest.update(f.read_bytes())
     module = f"cobot_{kind}_{name}_{digest.hexdigest()[:10]}"
     out_dir = Path(out_dir)
@@ -111,15 +149,24 @@ def build_fmu(kind: str, urdf: str | Path, params: str | Path | None, out_dir: s
         save_params(p, mdir / "params.json")
         if defaults:
             (mdir / "defaults.json").write_text(json.dumps(defaults, indent=2))
+        extra = []
+        step = "numpy"
+        if kind == "observer":
+            try:
+                compile_kernel(tmp / "kernel")
+                extra.append(tmp / "kernel")
+                step = "compiled"
+            except ModelError as exc:
+                warnings.warn(f"{identifier}: the observer runs its numpy step ({exc})", stacklevel=2)
         (mdir / "fmu.json").write_text(json.dumps({
             "model_identifier": identifier, "kind": kind, "model": name,
-            "urdf": "robot.urdf", "params": "params.json",
+            "urdf": "robot.urdf", "params": "params.json", "observer_step": step,
             "core_version": cobot_observer_core.__version__}, indent=2))
         partial = out_dir / f".{identifier}.{os.getpid()}.partial.fmu"
         try:
             FmuBuilder.build_FMU(script, dest=partial,
                                  project_files=[core, tmp / "core_package.txt",
-                                                tmp / "requirements.txt", mdir],
+                                                tmp / "requirements.txt", mdir, *extra],
                                  canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             if not _complete(partial, identifier):
                 raise ModelError(f"building {identifier}: the FMU has no shared library for this platform")

@@ -42,7 +42,12 @@ def test_fmu_step_section(bench):
         assert s["interface"] == {"real_inputs": 3 * n, "real_outputs": 2 * n, "boolean_outputs": 2 * n + 3}
         # the FMU and the direct call must compute the same thing for the comparison to mean anything
         assert s["fmu_vs_direct_max_abs_diff_r"] < 1e-9
-        for k in ("fmu", "direct", "trivial_fmu", "trivial_bulk_fmu", "pinocchio"):
+        assert s["compiled_vs_numpy_max_abs_diff_r"] < 1e-9
+        # the timed FMU runs the compiled step (CI installs a compiler); its twin the numpy one
+        assert s["observer_step"].startswith("observer step: compiled")
+        assert s["observer_step_numpy"].startswith("observer step: numpy reference")
+        for k in ("fmu", "fmu_numpy", "direct_compiled", "direct", "trivial_fmu", "trivial_bulk_fmu",
+                  "pinocchio"):
             t = s[k]
             assert t["rounds"] == QUICK.fmu_rounds
             assert _finite_pos(t["min_us"]) and t["min_us"] <= t["median_us"] <= t["max_us"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from itertools import repeat
 from pathlib import Path
 
 import numpy as np
@@ -106,16 +107,21 @@ class RigidBodyModel:
         self.rotor_inertia = (np.zeros(self.n) if rotor_inertia is None
                               else np.asarray(rotor_inertia, dtype=float).reshape(self.n))
         self._diag = np.diag_indices(self.n)
-        self._zero = np.zeros(self.n)
+        M = pin.crba(self.model, self.data, np.linspace(0.3, 1.1, self.n))
+        self.crba_symmetric = bool(self.n == 1 or np.any(np.tril(M, -1)))
         self.gravity_vector = np.array(self.model.gravity.linear)
 
     # -- single sample ---------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """M(q) + diag(rotor_inertia), symmetric (n, n)."""
-        M = pin.crba(self.model, self.data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = self._crba(q)
         M[self._diag] += self.rotor_inertia
         return M
+
+    def _crba(self, q: np.ndarray) -> np.ndarray:
+        """pinocchio's M(q), made symmetric if this pinocchio fills only the upper triangle."""
+        M = pin.crba(self.model, self.data, q)
+        return M if self.crba_symmetric else np.triu(M) + np.triu(M, 1).T
 
     def coriolis_transpose(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """C(q, qd)^T qd (pinocchio's C satisfies M_dot = C + C^T, eq. 6)."""
@@ -128,31 +134,39 @@ class RigidBodyModel:
     def observer_terms(self, q: np.ndarray, qd: np.ndarray):
         """(p, C^T qd - G): the two model quantities of the momentum observer (eq. 10).
 
-        p = M qd comes from RNEA with zero velocity and "acceleration" qd:
-        rnea(q, 0, qd) = M qd + G, so no mass matrix is formed.
+        p = (M + diag(I_rotor)) qd. The same three pinocchio calls (gravity, CRBA,
+        Coriolis matrix) as the compiled kernel (observer_kernel.c) and the batch form.
         """
         m, d = self.model, self.data
-        g = pin.computeGeneralizedGravity(m, d, q).copy()
-        p = pin.rnea(m, d, q, self._zero, qd) - g + self.rotor_inertia * qd
+        g = pin.computeGeneralizedGravity(m, d, q)
+        p = self._crba(q) @ qd
+        p += self.rotor_inertia * qd
         C = pin.computeCoriolisMatrix(m, d, q, qd)
-        return p, C.T @ qd - g
+        b = C.T @ qd
+        b -= g
+        return p, b
 
-    def observer_terms_batch(self, q: np.ndarray, qd: np.ndarray):
-        """observer_terms over (N, n) arrays: the pinocchio calls per sample, the rest vectorised."""
+    def observer_terms_batch(self, q: np.ndarray, qd: np.ndarray, chunk: int = 4096):
+        """observer_terms over (N, n) arrays: pinocchio per sample, the rest vectorised per chunk.
+
+        ``map`` over the rows instead of an indexed loop: pinocchio returns fresh arrays, which
+        are stacked once per chunk (bounded memory for any N).
+        """
         N, n = q.shape
         m, d = self.model, self.data
-        G = np.empty((N, n))
-        PG = np.empty((N, n))
-        C = np.empty((N, n, n))
-        z = self._zero
-        gravity, rnea, coriolis = pin.computeGeneralizedGravity, pin.rnea, pin.computeCoriolisMatrix
-        for k in range(N):          # the only per-sample Python loop: three pinocchio calls
-            qk, qdk = q[k], qd[k]
-            G[k] = gravity(m, d, qk)
-            PG[k] = rnea(m, d, qk, z, qdk)
-            C[k] = coriolis(m, d, qk, qdk)
-        p = PG - G + self.rotor_inertia * qd
-        return p, np.einsum("kij,ki->kj", C, qd) - G
+        gravity, crba, coriolis = pin.computeGeneralizedGravity, pin.crba, pin.computeCoriolisMatrix
+        p = np.empty((N, n))
+        b = np.empty((N, n))
+        for s in range(0, N, chunk):
+            qs, qds = q[s:s + chunk], qd[s:s + chunk]
+            G = np.array(list(map(gravity, repeat(m), repeat(d), qs)))
+            M = np.array(list(map(crba, repeat(m), repeat(d), qs)))
+            C = np.array(list(map(coriolis, repeat(m), repeat(d), qs, qds)))
+            if not self.crba_symmetric:
+                M = np.triu(M) + np.swapaxes(np.triu(M, 1), 1, 2)
+            p[s:s + chunk] = np.einsum("kij,kj->ki", M, qds) + self.rotor_inertia * qds
+            b[s:s + chunk] = np.einsum("kij,ki->kj", C, qds) - G
+        return p, b
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """M qdd + C qd + G with rotor inertia (the rigid-body part of eq. 1)."""

@@ -42,6 +42,7 @@ class VariableTable:
         self.bools = np.zeros(0, dtype=bool)
         self.ints = np.zeros(0, dtype=np.int64)
         self.strings: dict[int, str] = {}
+        self._indices: dict[tuple, np.ndarray] = {}
 
     def add(self, name, kind, causality, variability, unit=None, start=None, description=""):
         from pythonfmu.enums import Fmi2Causality, Fmi2Variability
@@ -103,6 +104,19 @@ class VariableTable:
             k += 1
         return k
 
+    def indices(self, vrs) -> np.ndarray:
+        """Value references as an index array, cached: masters repeat the same request each step."""
+        key = tuple(vrs)
+        idx = self._indices.get(key)
+        if idx is None:
+            idx = np.array(key, dtype=np.intp)
+            if idx.size and (idx.min() < 0 or idx.max() >= len(self.info)):
+                raise IndexError(f"value reference out of range 0..{len(self.info) - 1}: {list(key)}")
+            if len(self._indices) >= 64:      # bounded: a master asking ever new sets must not grow us
+                self._indices.clear()
+            self._indices[key] = idx
+        return idx
+
     def vr(self, name: str) -> int:
         for i, v in enumerate(self.info):
             if v.name == name:
@@ -114,9 +128,10 @@ class VariableTable:
                 "ints": self.ints.tolist(), "strings": dict(self.strings)}
 
     def set_state(self, s: dict) -> None:
-        self.reals = np.array(s["reals"], dtype=float)
-        self.bools = np.array(s["bools"], dtype=bool)
-        self.ints = np.array(s["ints"], dtype=np.int64)
+        # in place: views of these arrays (inputs, compiled-kernel outputs) stay valid
+        self.reals[:] = np.asarray(s["reals"], dtype=float)
+        self.bools[:] = np.asarray(s["bools"], dtype=bool)
+        self.ints[:] = np.asarray(s["ints"], dtype=np.int64)
         self.strings = {int(k): v for k, v in s["strings"].items()}
 
 
@@ -185,30 +200,36 @@ def delegate_to_impl(cls):
             return False
 
     def get_real(self, vrs):
-        return self.impl.table.reals[vrs].tolist()
+        t = self.impl.table
+        return t.reals[t.indices(vrs)].tolist()
 
     def set_real(self, vrs, values):
         setter = getattr(self.impl, "set_real", None)
         if setter is not None:
             setter(vrs, values)
         else:
-            self.impl.table.reals[vrs] = values
+            t = self.impl.table
+            t.reals[t.indices(vrs)] = values
 
     def get_boolean(self, vrs):
-        return self.impl.table.bools[vrs].tolist()
+        t = self.impl.table
+        return t.bools[t.indices(vrs)].tolist()
 
     def set_boolean(self, vrs, values):
         setter = getattr(self.impl, "set_boolean", None)
         if setter is not None:
             setter(vrs, values)
         else:
-            self.impl.table.bools[vrs] = values
+            t = self.impl.table
+            t.bools[t.indices(vrs)] = values
 
     def get_integer(self, vrs):
-        return self.impl.table.ints[vrs].tolist()
+        t = self.impl.table
+        return t.ints[t.indices(vrs)].tolist()
 
     def set_integer(self, vrs, values):
-        self.impl.table.ints[vrs] = values
+        t = self.impl.table
+        t.ints[t.indices(vrs)] = values
 
     def get_string(self, vrs):
         return [self.impl.table.strings[vr] for vr in vrs]

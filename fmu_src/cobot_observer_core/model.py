@@ -147,9 +147,13 @@ class ArmModel:
     def friction_torque(self, q, qd, band: float | None = None) -> np.ndarray:
         """Sum of all friction effects, tau_f(q, qd), shape like q ((n,) or (N, n))."""
         band = self.settings.zero_velocity_band if band is None else band
+        return self.compiled()(q, qd, band)
+
+    def compiled(self) -> CompiledFriction:
+        """All friction effects in basis form (built once)."""
         if self.compiled_friction is None:
             self.compiled_friction = CompiledFriction(self.friction_terms)
-        return self.compiled_friction(q, qd, band)
+        return self.compiled_friction
 
     def friction_torque_by_effect(self, q, qd, band: float | None = None) -> np.ndarray:
         """Reference evaluation, effect by effect (equals friction_torque)."""

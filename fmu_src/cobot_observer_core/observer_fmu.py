@@ -10,6 +10,12 @@ Bad inputs (NaN, Inf, |q| > 100 rad, |qd| > 10x the URDF velocity limit,
 |tau| > 10x the effort limit) never raise: ``fault`` and every collision flag
 are asserted (fail-safe), the observer state is held, a warning names the
 input, and the next sane sample recovers.
+
+Speed: the step runs compiled (``kernel.CompiledStep``, the library built into
+``resources/kernel/`` by ``cobot-observer build``) unless the parameter
+``compiled_kernel`` is false, the library is absent or the model needs the
+numpy path; the log says which at initialisation. Both give the same outputs
+(tests: within 1e-10 N·m). Bulk get/set index the variable arrays once per call.
 """
 from __future__ import annotations
 
@@ -18,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import kernel
 from .errors import ModelError
 from .fmi import VariableTable, patch_model_description
 from .model import load_model
@@ -83,11 +90,17 @@ class ObserverFmu:
                           "prefilter time constant (0 = off)")
         self.fcomp = T.add("friction_compensation", "boolean", "parameter", "tunable", None,
                            s.friction_compensation, "compensate friction")
+        self.ckern = T.add("compiled_kernel", "boolean", "parameter", "fixed", None, True,
+                           "run the compiled step of resources/kernel (false: the numpy reference)")
         apply_build_defaults(T, resources)
+        self.resources = Path(resources)
+        self.kernel: kernel.CompiledStep | None = None
         self._first_param = self.K_r.start
         self.vel_limit = ABSURD_FACTOR * m.velocity_limit
         self.eff_limit = ABSURD_FACTOR * m.effort_limit
         self._in = slice(self.q.start, self.tau.stop)          # q, qd, tau are consecutive
+        self._vin = list(range(self.q.start, self.tau.stop))
+        self._inputs = T.reals[self._in]                        # a view: set_real's fast path
         self._in_limit = np.concatenate([np.full(n, ABSURD_Q), self.vel_limit, self.eff_limit])
         self._dirty = True
         self._faulted = False
@@ -95,6 +108,32 @@ class ObserverFmu:
     # -- FMI callbacks -----------------------------------------------------------------
     def exit_initialization_mode(self) -> None:
         self._apply_parameters(initial=True)
+        self._setup_kernel()
+
+    def _setup_kernel(self) -> None:
+        """Use the compiled step if asked for and possible; say which path runs."""
+        self.kernel = None
+        if not self.table.bools[self.ckern]:
+            self.slave.log("observer step: numpy reference (compiled_kernel = false)", _status("ok"))
+            return
+        lib_path = kernel.library_path(self.resources)
+        why = kernel.unsupported(self.obs)
+        if why is None:
+            try:
+                lib = kernel.load_library(lib_path)
+            except OSError as exc:
+                why = f"no usable compiled kernel ({exc})"
+        if why is not None:
+            self.slave.log(f"observer step: numpy reference; {why}", _status("warning"))
+            return
+        T, one = self.table, lambda vr: slice(vr, vr + 1)
+        io = kernel.KernelIO(self.n, inputs=self._inputs, r=T.reals[self.r], tau_f=T.reals[self.tau_f],
+                             F=T.reals[self.F], collision=T.bools[self.col],
+                             collision_any=T.bools[one(self.col_any)], contact=T.bools[self.con],
+                             contact_any=T.bools[one(self.con_any)], fault=T.bools[one(self.fault)],
+                             link=T.ints[one(self.link)])
+        self.kernel = kernel.CompiledStep(lib, self.obs, io, self._in_limit)
+        self.slave.log(f"observer step: compiled ({lib_path.parent.name}/{lib_path.name})", _status("ok"))
 
     def _apply_parameters(self, initial: bool = False) -> None:
         R, B = self.table.reals, self.table.bools
@@ -115,15 +154,21 @@ class ObserverFmu:
         o.thresholds, o.contact_thresholds = th.copy(), cth.copy()
         o.standstill_margin = ssm.copy()
         o.compensate = bool(B[self.fcomp])
+        if self.kernel is not None:
+            self.kernel.load_settings()
         self._dirty = False
 
     def set_real(self, vrs, values) -> None:
-        self.table.reals[vrs] = values
-        if max(vrs) >= self._first_param:
+        if vrs == self._vin:                   # all inputs in order: every step of most masters
+            self._inputs[:] = values
+            return
+        idx = self.table.indices(vrs)
+        self.table.reals[idx] = values
+        if idx.size and idx.max() >= self._first_param:
             self._dirty = True
 
     def set_boolean(self, vrs, values) -> None:
-        self.table.bools[vrs] = values
+        self.table.bools[self.table.indices(vrs)] = values
         self._dirty = True
 
     def do_step(self, t: float, h: float) -> bool:
@@ -137,21 +182,22 @@ class ObserverFmu:
             except ModelError as exc:
                 self.slave.log(str(exc), _status("error"))
                 return False
+        k = self.kernel
+        if k is not None:
+            status = k.step(t)
+            if status == kernel.FAULT:
+                return self._fault(t)
+            if self._faulted:
+                self._clear_fault(t)
+                if status == kernel.SKIP:
+                    k.write_outputs()
+            return True
         R, B = self.table.reals, self.table.bools
         q, qd, tau = R[self.q], R[self.qd], R[self.tau]
-        problem = self._check(q, qd, tau)
-        if problem:
-            if not self._faulted:
-                self.slave.log(f"t={t}: fault, {problem}; outputs fail-safe (collision asserted)",
-                               _status("warning"))
-            self._faulted = True
-            B[self.col] = True
-            B[self.col_any] = True
-            B[self.fault] = True
-            return True
+        if self._check(q, qd, tau):
+            return self._fault(t)
         if self._faulted:
-            self.slave.log(f"t={t}: inputs sane again, fault cleared", _status("ok"))
-            self._faulted = False
+            self._clear_fault(t)
         o = self.obs
         if o.t_prev is None or t > o.t_prev:
             o.step(t, q, qd, tau)
@@ -165,6 +211,23 @@ class ObserverFmu:
         self.table.ints[self.link] = o.contact_link
         R[self.F] = o.force
         return True
+
+    def _fault(self, t: float) -> bool:
+        """Absurd input: hold the state, assert every collision flag and ``fault`` (fail-safe)."""
+        R, B = self.table.reals, self.table.bools
+        if not self._faulted:
+            problem = self._check(R[self.q], R[self.qd], R[self.tau]) or "input rejected"
+            self.slave.log(f"t={t}: fault, {problem}; outputs fail-safe (collision asserted)",
+                           _status("warning"))
+        self._faulted = True
+        B[self.col] = True
+        B[self.col_any] = True
+        B[self.fault] = True
+        return True
+
+    def _clear_fault(self, t: float) -> None:
+        self.slave.log(f"t={t}: inputs sane again, fault cleared", _status("ok"))
+        self._faulted = False
 
     def _check(self, q, qd, tau) -> str:
         # one comparison for the sane case (NaN compares False, so it lands in the slow path);
@@ -182,12 +245,16 @@ class ObserverFmu:
 
     # -- state (rollback masters) ------------------------------------------------------
     def get_state(self) -> dict:
+        if self.kernel is not None:
+            self.kernel.to_observer()
         return {"table": self.table.state(), "observer": self.obs.get_state(),
                 "faulted": self._faulted}
 
     def set_state(self, s: dict) -> None:
         self.table.set_state(s["table"])
         self.obs.set_state(s["observer"])
+        if self.kernel is not None:
+            self.kernel.from_observer()
         self._faulted = bool(s["faulted"])
         self._dirty = False
 

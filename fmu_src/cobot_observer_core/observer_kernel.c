@@ -1,0 +1,251 @@
+/* The observer's per-sample arithmetic in C: the compiled twin of MomentumObserver.step.
+ *
+ * Why: inside the FMU the numpy path spends ~20 us per sample on ~40 numpy calls on
+ * 7-vectors, whose arithmetic is nothing. This file does the same arithmetic, in the
+ * same order (observer.py is the reference; tests hold the two within 1e-10), so that a
+ * step costs pinocchio's three calls plus two ctypes calls.
+ *
+ * One sample is two calls with pinocchio's calls in between (made from Python on the
+ * arrays qf, qdf this kernel fills):
+ *   cobs_pre   input sanity, measurement correction, friction estimate (compiled
+ *              friction basis, model.CompiledFriction.one), prefilter (filters.LowPass,
+ *              first-order hold, eq. 19)
+ *   -- pinocchio: computeGeneralizedGravity (data.g), crba (data.M), computeCoriolisMatrix
+ *      (data.C), all read through their data views --
+ *   cobs_post  p = (M + diag(I_rotor)) qd, beta = tau - tau_f + C^T qd - G, the exact
+ *              first-order-hold momentum update (observer.py, module docstring), residual,
+ *              standstill-widened thresholds, flags, contact link, FMU outputs.
+ *
+ * Build: cc -O2 -std=c99 -fPIC -shared -ffp-contract=off observer_kernel.c -lm
+ * (no FMA contraction, no fast-math: the same roundings as numpy's.)
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define COBS_ABI 1
+#define N_BASIS 6            /* effects.BASIS: qd, 1, sin q, cos q, sin 2q, cos 2q */
+#define STEP_RTOL 1e-9       /* filters.STEP_RTOL */
+
+enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2 };
+
+typedef struct {
+    int32_t abi, n, n_exp;
+    int32_t compensate, friction_on_raw, measurement, widen, has_force;
+    double band, filter_tau, standstill_velocity;
+    /* friction basis (CompiledFriction): L2[2][6 + n_exp][n], neg_d[2][n_exp][n] */
+    const double *L2, *neg_d;
+    const double *offset, *scale, *rotor;
+    const double *K_r, *K, *th, *cth, *ssm;
+    const double *in_limit;          /* 3n */
+    /* FMU I/O: in -> q, qd, tau (3n consecutive) */
+    const double *in;
+    double *out_r, *out_tau_f, *out_F;
+    uint8_t *out_col, *out_col_any, *out_con, *out_con_any, *out_fault;
+    int64_t *out_link;
+    /* pinocchio data views, column-major n x n */
+    const double *pin_g, *pin_M, *pin_C;
+    /* work: qf (n) then qdf (n), passed to pinocchio; u (3n); basis (2 (6 + n_exp)); net (n) */
+    double *qfd, *u, *phi, *net;
+    /* state */
+    int32_t has_prev, filter_started;
+    int64_t contact_link;
+    double t_prev, t_cur, h, filter_h, filter_e, filter_g, obs_h;
+    double *y, *u_prev;                        /* filter, 3n */
+    double *p_prev, *beta_prev, *r_prime, *r, *tau_f, *q_filtered, *qd_filtered;
+    double *e, *g, *A, *B;                     /* momentum update coefficients for obs_h */
+    uint8_t *collision, *contact;
+    double *force;                             /* 3: F_hat, filled from Python in contact */
+} cobs_t;
+
+int cobs_abi(void) { return COBS_ABI; }
+int cobs_sizeof(void) { return (int)sizeof(cobs_t); }
+
+static int same_step(double h, double h_ref, int valid)
+{
+    return valid && fabs(h - h_ref) <= STEP_RTOL * h_ref;
+}
+
+/* tau_f = N + w (P - N), P, N: basis rows times coefficients, summed per branch. */
+static void friction(const cobs_t *o, const double *q, const double *qd, double *tau_f)
+{
+    const int n = o->n, K = o->n_exp, rows = N_BASIS + K;
+    double *ph = o->phi;
+    for (int j = 0; j < n; j++) {
+        if (!o->compensate) { tau_f[j] = 0.0; continue; }
+        const double sq = sin(q[j]), cq = cos(q[j]);
+        double s2 = sq * cq;
+        s2 += s2;                                   /* sin 2q = 2 sin q cos q */
+        double c2 = cq * cq;
+        c2 -= sq * sq;                              /* cos 2q = cos^2 q - sin^2 q */
+        const double qd2 = qd[j] * qd[j];
+        double both[2];
+        for (int b = 0; b < 2; b++) {
+            double *p = ph + b * rows;
+            p[0] = qd[j]; p[1] = 1.0; p[2] = sq; p[3] = cq; p[4] = s2; p[5] = c2;
+            for (int k = 0; k < K; k++)
+                p[N_BASIS + k] = exp(o->neg_d[(b * K + k) * n + j] * qd2);
+            const double *L = o->L2 + b * rows * n;
+            double s = L[j] * p[0];
+            for (int k = 1; k < rows; k++)
+                s += L[k * n + j] * p[k];
+            both[b] = s;
+        }
+        double w;
+        if (o->band <= 0.0) {
+            const double sg = qd[j] > 0.0 ? 1.0 : (qd[j] < 0.0 ? -1.0 : 0.0);
+            w = 0.5 * (1.0 + sg);
+        } else {
+            w = qd[j] * (0.5 / o->band);
+            w += 0.5;
+            w = w > 0.0 ? w : 0.0;
+            w = w < 1.0 ? w : 1.0;
+        }
+        double pos = both[0] - both[1];
+        pos *= w;
+        tau_f[j] = pos + both[1];
+    }
+}
+
+/* filters.LowPass.__call__ on u (3n), in place into y. */
+static void lowpass(cobs_t *o, const double *u, double h)
+{
+    const int m = 3 * o->n;
+    if (o->filter_tau == 0.0 || !o->filter_started) {
+        memcpy(o->y, u, m * sizeof(double));
+        memcpy(o->u_prev, u, m * sizeof(double));
+        o->filter_started = 1;
+        return;
+    }
+    if (!same_step(h, o->filter_h, o->filter_h > 0.0)) {
+        const double a = (1.0 / o->filter_tau) * h;
+        o->filter_e = exp(-a);
+        o->filter_g = 1.0 + expm1(-a) / a;
+        o->filter_h = h;
+    }
+    const double e = o->filter_e, g = o->filter_g, ce = 1.0 - e;
+    for (int i = 0; i < m; i++) {
+        o->y[i] = o->y[i] * e + (ce * o->u_prev[i] + g * (u[i] - o->u_prev[i]));
+        o->u_prev[i] = u[i];
+    }
+}
+
+/* Input sanity, friction, prefilter for the sample of time t. No state changes on FAULT/SKIP;
+ * on OK the filter has advanced and cobs_post must follow (the two are one step). */
+int cobs_pre(cobs_t *o, double t)
+{
+    const int n = o->n;
+    const double *in = o->in;
+    for (int i = 0; i < 3 * n; i++)
+        if (!(fabs(in[i]) <= o->in_limit[i]))      /* NaN lands here too */
+            return COBS_FAULT;
+    if (o->has_prev && !(t > o->t_prev))
+        return COBS_SKIP;
+    const double *q = in, *qd = in + n, *tau = in + 2 * n;
+    double *u = o->u;
+    o->h = o->has_prev ? t - o->t_prev : 0.0;
+    o->t_cur = t;
+    for (int j = 0; j < n; j++) {
+        u[j] = q[j];
+        u[n + j] = qd[j];
+        u[2 * n + j] = o->measurement ? (tau[j] - o->offset[j]) / o->scale[j] : tau[j];
+    }
+    if (o->friction_on_raw) {
+        friction(o, q, qd, o->tau_f);
+        for (int j = 0; j < n; j++)
+            u[2 * n + j] -= o->tau_f[j];
+    }
+    lowpass(o, u, o->h);
+    memcpy(o->qfd, o->y, 2 * n * sizeof(double));
+    if (o->friction_on_raw) {
+        memcpy(o->net, o->y + 2 * n, n * sizeof(double));
+    } else {
+        friction(o, o->y, o->y + n, o->tau_f);
+        for (int j = 0; j < n; j++)
+            o->net[j] = o->y[2 * n + j] - o->tau_f[j];
+    }
+    return COBS_OK;
+}
+
+/* The outputs of the current state into the FMU's variable arrays. */
+void cobs_outputs(cobs_t *o)
+{
+    const int n = o->n;
+    uint8_t any = 0;
+    for (int j = 0; j < n; j++) {
+        o->out_r[j] = o->r[j];
+        o->out_tau_f[j] = o->tau_f[j];
+        o->out_col[j] = o->collision[j];
+        o->out_con[j] = o->contact[j];
+        any |= o->collision[j];
+    }
+    *o->out_col_any = any;
+    *o->out_con_any = o->contact_link > 0;
+    *o->out_fault = 0;
+    *o->out_link = o->contact_link;
+    for (int i = 0; i < 3; i++)
+        o->out_F[i] = o->force[i];
+}
+
+/* Momentum update, residual, flags; returns the contact link (1-based, 0 = none). */
+int64_t cobs_post(cobs_t *o)
+{
+    const int n = o->n;
+    const double *qf = o->qfd, *qdf = o->qfd + n;
+    const double *M = o->pin_M, *C = o->pin_C, *G = o->pin_g;
+    const double h = o->h;
+    const int update = o->has_prev;
+    if (update && !same_step(h, o->obs_h, o->obs_h > 0.0)) {
+        for (int j = 0; j < n; j++) {
+            const double a = o->K_r[j] * h;
+            o->e[j] = exp(-a);
+            o->g[j] = 1.0 + expm1(-a) / a;
+            o->A[j] = (1.0 - o->e[j]) / h;
+            o->B[j] = o->g[j] - (1.0 - o->e[j]);
+        }
+        o->obs_h = h;
+    }
+    int64_t link = 0;
+    for (int j = 0; j < n; j++) {
+        /* p_j = sum_i M[j, i] qd_i + I_j qd_j from M's upper triangle (all pinocchio fills);
+         * (C^T qd)_j = sum_i C[i, j] qd_i, column j of C. Element (r, c) is at r + c n. */
+        double p = 0.0, ctq = 0.0;
+        for (int i = 0; i < n; i++) {
+            p += (i >= j ? M[j + i * n] : M[i + j * n]) * qdf[i];
+            ctq += C[i + j * n] * qdf[i];
+        }
+        p += o->rotor[j] * qdf[j];
+        const double beta = o->net[j] + (ctq - G[j]);
+        if (update) {
+            double rp = o->e[j] * o->r_prime[j];
+            rp += o->A[j] * (p - o->p_prev[j]);
+            rp += o->B[j] * o->beta_prev[j];
+            rp -= o->g[j] * beta;
+            o->r_prime[j] = rp;
+        }
+        o->p_prev[j] = p;
+        o->beta_prev[j] = beta;
+        o->r[j] = o->K[j] * o->r_prime[j];
+        o->q_filtered[j] = qf[j];
+        o->qd_filtered[j] = qdf[j];
+        const double a = fabs(o->r[j]);
+        double widen = 0.0;
+        if (o->widen) {
+            double w = fabs(qdf[j]);
+            w *= -1.0 / o->standstill_velocity;
+            w += 1.0;
+            widen = (w > 0.0 ? w : 0.0) * o->ssm[j];
+        }
+        o->collision[j] = o->widen ? a > o->th[j] + widen : a > o->th[j];
+        o->contact[j] = o->widen ? a > o->cth[j] + widen : a > o->cth[j];
+        if (o->contact[j])
+            link = j + 1;
+    }
+    o->has_prev = 1;
+    o->t_prev = o->t_cur;
+    o->contact_link = link;
+    if (!link || !o->has_force)
+        o->force[0] = o->force[1] = o->force[2] = 0.0;
+    cobs_outputs(o);
+    return link;
+}

@@ -1,0 +1,220 @@
+"""The compiled observer step (observer_kernel.c via kernel.CompiledStep) against the numpy reference.
+
+Directly (every effect the kernel supports, both friction-velocity modes, uniform and
+jittered time, standstill, compensation off) and inside the FMU (``compiled_kernel``
+true vs false: every output, faults, repeated samples, rollback, tunable changes).
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from cobot_observer import build as build_mod
+from cobot_observer.build import build_fmu, compile_kernel, model_files
+from cobot_observer_core import MomentumObserver, load_model
+from cobot_observer_core import kernel
+from cobot_observer_core.params import params_from_dict
+from test_fmu_lifecycle import DT, Instance, motion
+
+EFFECTS = [
+    {"effect": "coulomb_friction", "joint": "shoulder_pan_joint", "parameters": {"fc": 2.0}},
+    {"effect": "viscous_friction", "joint": "shoulder_lift_joint", "parameters": {"fv": 2.0}},
+    {"effect": "stribeck_friction", "joint": "shoulder_lift_joint",
+     "parameters": {"fs_minus_fc": 1.0, "vs": 0.1}},
+    {"effect": "position_ripple", "joint": "wrist_3_joint",
+     "parameters": {"b1": .1, "b2": .2, "b3": .3, "b4": .4}},
+    {"effect": "stribeck_fourier", "joint": "elbow_joint", "parameters": {
+        f"{k}{s}": v for s in ("_pos", "_neg") for k, v in zip("abcdefgh", [1, .5, .3, 10, .1, .2, .1, .05])}},
+    {"effect": "rotor_inertia", "joint": "elbow_joint", "parameters": {"inertia": 0.2}},
+    {"effect": "payload", "joint": None, "parameters": {"mass": 2.0, "com": [0, 0, 0.05]}},
+    {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
+    {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
+]
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    return kernel.load_library(compile_kernel(tmp_path_factory.mktemp("kernel")))
+
+
+def _model(urdf, **observer):
+    p = params_from_dict({"format": "cobot-observer-params", "version": 1, "effects": EFFECTS,
+                          "observer": {"thresholds": 3.0, **observer}}, "test")
+    return load_model(urdf, p)
+
+
+def _signals(t, n, seed):
+    rng = np.random.default_rng(seed)
+    w = np.linspace(0.3, 1.8, n)
+    q, qd = np.sin(np.outer(t, w)), w * np.cos(np.outer(t, w))
+    qd[100:200] = 0.0                       # standstill: the widened thresholds
+    qd[300:310] = 1e-4                      # inside the zero-velocity band
+    return q, qd, rng.normal(size=(len(t), n)) * 5
+
+
+def _run_both(lib, m, t, q, qd, tau):
+    o = MomentumObserver(m)
+    ref = [(o.step(t[k], q[k], qd[k], tau[k]).copy(), o.collision.copy(), o.contact.copy(),
+            o.tau_f.copy(), o.contact_link, o.force.copy()) for k in range(len(t))]
+    cs = kernel.CompiledStep(lib, MomentumObserver(m))
+    io = cs.io
+    got = []
+    for k in range(len(t)):
+        io.inputs[:] = np.concatenate([q[k], qd[k], tau[k]])
+        assert cs.step(t[k]) == kernel.OK
+        got.append((io.r.copy(), io.collision.copy(), io.contact.copy(), io.tau_f.copy(), int(io.link[0]),
+                    io.F.copy()))
+    return ref, got, o, cs
+
+
+@pytest.mark.parametrize("friction_velocity", ["raw", "filtered"])
+@pytest.mark.parametrize("timing", ["uniform", "jittered"])
+def test_compiled_step_equals_numpy_step(lib, ur10e_urdf, friction_velocity, timing):
+    m = _model(ur10e_urdf, friction_velocity=friction_velocity, zero_velocity_band=0.01,
+               standstill_margin="auto", filter_tau=0.01)
+    N = 1500
+    rng = np.random.default_rng(1)
+    t = (np.arange(N) * 0.001 if timing == "uniform"
+         else np.concatenate([[0], np.cumsum(rng.uniform(0.0005, 0.004, N - 1))]))
+    q, qd, tau = _signals(t, m.n, 2)
+    ref, got, o, cs = _run_both(lib, m, t, q, qd, tau)
+    r_ref, r_got = np.array([x[0] for x in ref]), np.array([x[0] for x in got])
+    assert np.abs(r_ref).max() > 50.0                         # not a trivial comparison
+    np.testing.assert_allclose(r_got, r_ref, rtol=0, atol=1e-10)
+    for i in (1, 2):                                         # flags, where |r| is not at a threshold
+        a, b = np.array([x[i] for x in ref]), np.array([x[i] for x in got])
+        assert (a != b).sum() <= 2 and a.sum() > 100 and (~a).sum() > 100
+    np.testing.assert_allclose(np.array([x[3] for x in got]), np.array([x[3] for x in ref]),
+                               rtol=0, atol=1e-12)
+    links = np.array([[x[4] for x in ref], [x[4] for x in got]])
+    assert (links[0] != links[1]).sum() <= 2 and np.all(links[0] >= 0)
+    same = links[0] == links[1]
+    np.testing.assert_allclose(np.array([x[5] for x in got])[same], np.array([x[5] for x in ref])[same],
+                               rtol=0, atol=1e-8)
+    # the state, moved back into a MomentumObserver, is the reference's state
+    s_ref, s_got = o.get_state(), cs.to_observer(MomentumObserver(m)).get_state()
+    for key in ("p_prev", "beta_prev", "r_prime", "tau_f", "q_filtered", "qd_filtered"):
+        np.testing.assert_allclose(s_got[key], s_ref[key], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s_got["filter"]["y"], s_ref["filter"]["y"], rtol=0, atol=1e-12)
+    assert s_got["t_prev"] == s_ref["t_prev"] and s_got["h"] == pytest.approx(s_ref["h"], rel=1e-9)
+
+
+def test_compiled_step_without_compensation_and_at_rest(lib, ur10e_urdf):
+    m = _model(ur10e_urdf, friction_compensation=False, filter_tau=0.0)
+    t = np.arange(400) * 0.002
+    q, qd, tau = _signals(t, m.n, 3)
+    ref, got, _, _ = _run_both(lib, m, t, q, qd, tau)
+    np.testing.assert_array_equal(np.array([x[3] for x in got]), 0.0)
+    np.testing.assert_allclose(np.array([x[0] for x in got]), np.array([x[0] for x in ref]), rtol=0, atol=1e-10)
+
+
+def test_compiled_step_refuses_bad_input_and_repeated_time_without_changing_state(lib, ur10e_urdf):
+    m = _model(ur10e_urdf)
+    n = m.n
+    limit = np.concatenate([np.full(n, 100.0), np.full(n, 10.0), np.full(n, 1000.0)])
+    cs = kernel.CompiledStep(lib, MomentumObserver(m), input_limit=limit)
+    cs.io.inputs[:] = 0.1
+    assert cs.step(0.0) == kernel.OK and cs.step(0.001) == kernel.OK
+    before = cs.to_observer(MomentumObserver(m)).get_state()
+    for bad in (np.nan, np.inf, 101.0):
+        cs.io.inputs[3] = bad
+        assert cs.step(0.002) == kernel.FAULT
+    cs.io.inputs[3] = 0.1
+    assert cs.step(0.001) == kernel.SKIP and cs.step(0.0005) == kernel.SKIP
+    assert cs.to_observer(MomentumObserver(m)).get_state() == before
+
+
+def test_unsupported_models_and_foreign_libraries_are_refused(lib, ur10e_urdf, tmp_path):
+    p = params_from_dict({"format": "cobot-observer-params", "version": 1, "effects": [
+        {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}}]}, "t")
+    obs = MomentumObserver(load_model(ur10e_urdf, p))
+    assert "time_delay" in kernel.unsupported(obs)
+    with pytest.raises(ValueError, match="time_delay"):
+        kernel.CompiledStep(lib, obs)
+    with pytest.raises(OSError):
+        kernel.load_library(tmp_path / "missing.so")
+    import ctypes.util
+    libm = ctypes.util.find_library("m")
+    if libm:
+        with pytest.raises(OSError, match="not an observer kernel"):
+            kernel.load_library(libm)
+
+
+# -- inside the FMU ------------------------------------------------------------------------------
+OUT_REAL = ("r", "tau_f", "F_est")
+OUT_BOOL = ("collision", "contact", "fault")
+
+
+def _fmu_run(fmu, compiled: bool, t, q, qd, tau, bad: dict, repeat: set, rollback_at: int, retune_at: int):
+    inst = Instance(fmu, f"c{int(compiled)}")
+    inst.init({"compiled_kernel": compiled, "filter_tau": 0.01})
+    ivr = inst.vrs("q") + inst.vrs("qd") + inst.vrs("tau")
+    rvr = sum((inst.vrs(b) for b in OUT_REAL), [])
+    n = len(ivr) // 3
+    bvr = [inst.vars[f"{b}[{i}]"].valueReference for b in ("collision", "contact") for i in range(1, n + 1)]
+    bvr += [inst.vars[b].valueReference for b in OUT_BOOL]
+    lvr = inst.vrs("contact_link")
+    rows, saved = [], None
+    k = 0
+    while k < len(t):
+        x = np.concatenate([q[k], qd[k], tau[k]])
+        if k in bad:
+            x[bad[k][0]] = bad[k][1]
+        if k == retune_at:
+            inst.fmu.setReal(inst.vrs("threshold"), [2.0] * n)
+        inst.fmu.setReal(ivr, x.tolist())
+        tk = t[k - 1] if k in repeat else t[k]           # a repeated time stamp: outputs held
+        inst.fmu.doStep(currentCommunicationPoint=tk, communicationStepSize=DT)
+        rows.append(inst.fmu.getReal(rvr) + [float(b) for b in inst.fmu.getBoolean(bvr)]
+                    + [float(v) for v in inst.fmu.getInteger(lvr)])
+        if k == rollback_at and saved is None:
+            saved = inst.fmu.getFMUstate()
+        if k == rollback_at + 40 and saved is not None and not isinstance(saved, bool):
+            inst.fmu.setFMUstate(saved)           # redo 40 samples from the saved state
+            inst.fmu.freeFMUstate(saved)
+            saved = True
+            k = rollback_at
+        k += 1
+    log = inst.messages()
+    inst.close()
+    return np.array(rows), log
+
+
+def test_fmu_compiled_and_numpy_steps_give_the_same_outputs(tmp_path):
+    urdf, params = model_files("cobot6r")
+    fmu = build_fmu("observer", urdf, params, tmp_path, "cobot6r")
+    model = load_model(urdf, params)
+    t, q, qd, tau = motion(model, 600, seed=2)
+    bad = {100: (0, np.nan), 101: (8, np.inf), 250: (14, 1e9)}
+    args = (t, q, qd, tau, bad, {180, 181}, 300, 420)
+    A, log_a = _fmu_run(fmu, True, *args)
+    B, log_b = _fmu_run(fmu, False, *args)
+    assert "observer step: compiled" in log_a and "observer step: numpy reference" in log_b
+    n = model.n
+    nr = 2 * n + 3
+    np.testing.assert_allclose(A[:, :nr], B[:, :nr], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(A[:, nr:], B[:, nr:])              # every flag and the contact link
+    fault = A[:, nr + 2 * n + 2].astype(bool)
+    assert sorted(np.flatnonzero(fault)) == [100, 101, 250]
+    assert A[:, nr + 2 * n].astype(bool).sum() > 20                  # collisions were flagged
+    assert "input q[1] = nan" in log_a and "input q[1] = nan" in log_b
+
+
+def test_build_without_a_compiler_ships_the_numpy_step(tmp_path, monkeypatch):
+    monkeypatch.setattr(build_mod, "c_compiler", lambda: None)
+    urdf, params = model_files("cobot6r")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fmu = build_fmu("observer", urdf, params, tmp_path, "cobot6r")
+    assert any("numpy step" in str(w.message) and "no C compiler" in str(w.message) for w in caught)
+    inst = Instance(fmu)
+    inst.init()
+    model = load_model(urdf, params)
+    t, q, qd, tau = motion(model, 50, contact=False)
+    from test_fmu_lifecycle import feed
+    R, _, fault = feed(inst, t, q, qd, tau)
+    msgs = inst.messages()
+    inst.close()
+    assert "observer step: numpy reference; no usable compiled kernel" in msgs
+    assert not fault.any() and np.isfinite(R).all()
