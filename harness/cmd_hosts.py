@@ -4,6 +4,7 @@
     hosts run {ecos,libcosim} SYSTEM --out DIR [...]    one FMU (optionally fed a recording) or an SSP
     hosts compare SCENARIO --out DIR                    our fmpy master vs ecos vs libcosim on the SSP
     hosts exit-check SYSTEM [--runs N] [--no-shim]      how often ecos dies at process exit
+    hosts exit-check FMU --host fmpy [--input CSV] [--no-tunable]   the same for fmpy simulate
 """
 from __future__ import annotations
 
@@ -236,6 +237,8 @@ def _cmd_exit_check(a) -> int:
     if (a.system is None) == (a.probe is None):
         raise UserError("give a SYSTEM (.fmu/.ssp) or --probe MODULE")
     system = Path(a.system) if a.system else hosts.probe_fmu(a.probe)
+    if a.host == "fmpy":
+        return _exit_check_fmpy(a, system)
     died = []
     with tempfile.TemporaryDirectory(prefix="cobot_exitcheck_") as tmp:
         for k in bar(range(a.runs), total=a.runs, desc="ecos runs", unit="run"):
@@ -247,6 +250,33 @@ def _cmd_exit_check(a) -> int:
     print(f"ecos + {system.name}, preload {mode}: {len(died)}/{a.runs} runs died at exit "
           f"after complete results {sorted(set(died)) if died else ''}")
     print(json.dumps({"system": str(system), "runs": a.runs, "died": len(died), "preload": mode}))
+    return 0
+
+
+def _exit_check_fmpy(a, system: Path) -> int:
+    """``fmpy simulate`` (a Python host) N times: how often it aborts at exit after a complete result."""
+    import tempfile
+
+    from .fmpy_cli import EXIT_SAFE_TUNABLE, simulate_cli
+    from .progress import bar
+    if system.suffix.lower() != ".fmu":
+        raise UserError("--host fmpy runs one FMU (.fmu), not an SSP")
+    args = ["--stop-time", repr(a.stop_time), "--output-interval", repr(a.step)]
+    if a.input:
+        args += ["--input-file", str(a.input)]
+    died, failed = 0, []
+    with tempfile.TemporaryDirectory(prefix="cobot_exitcheck_") as tmp:
+        for k in bar(range(a.runs), total=a.runs, desc="fmpy runs", unit="run"):
+            run = simulate_cli(system, Path(tmp) / f"{k}.csv", args, exit_safe=not a.no_tunable)
+            if run.exit_abort:
+                died += 1
+            elif run.returncode != 0 or run.columns is None:
+                failed.append(run.stderr.strip().splitlines()[-1] if run.stderr.strip() else str(run.returncode))
+    if failed:
+        raise UserError(f"fmpy simulate failed (not at exit) in {len(failed)} runs: {failed[0]}")
+    mode = "default malloc" if a.no_tunable else f"GLIBC_TUNABLES={EXIT_SAFE_TUNABLE}"
+    print(f"fmpy simulate {system.name}, {mode}: {died}/{a.runs} runs aborted at exit after complete results")
+    print(json.dumps({"system": str(system), "host": "fmpy", "runs": a.runs, "died": died, "malloc": mode}))
     return 0
 
 
@@ -280,7 +310,8 @@ def register(sub) -> None:
     c.add_argument("--set", action="append", metavar="KEY=JSON", help="scenario override, as for cosim")
     c.set_defaults(func=_cmd_compare)
 
-    x = hs.add_parser("exit-check", help="run ecos N times on an FMU/SSP and count deaths at process exit")
+    x = hs.add_parser("exit-check", help="run ecos (or fmpy simulate) N times on an FMU/SSP and count "
+                                         "deaths at process exit")
     x.add_argument("system", nargs="?", help=".fmu or .ssp")
     x.add_argument("--probe", metavar="MODULE",
                    help="instead: a minimal FMU that only imports MODULE (e.g. scipy.interpolate)")
@@ -288,4 +319,9 @@ def register(sub) -> None:
     x.add_argument("--stop-time", type=float, default=0.02)
     x.add_argument("--step", type=float, default=0.001)
     x.add_argument("--no-shim", action="store_true")
+    x.add_argument("--host", choices=["ecos", "fmpy"], default="ecos",
+                   help="fmpy: `python -m fmpy simulate` (a Python host) instead of ecos")
+    x.add_argument("--input", help="fmpy: input CSV for the FMU (e.g. a recording for the observer)")
+    x.add_argument("--no-tunable", action="store_true",
+                   help="fmpy: without the glibc malloc tunable that keeps the exit write harmless")
     x.set_defaults(func=_cmd_exit_check)

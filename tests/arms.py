@@ -8,6 +8,23 @@ import pinocchio as pin
 
 G0 = 9.81
 
+#: One entry of every registered effect on the UR10e's joints (parameter-file form).
+EVERY_EFFECT = [
+    {"effect": "coulomb_friction", "joint": "shoulder_pan_joint", "parameters": {"fc": 2.0}},
+    {"effect": "viscous_friction", "joint": "shoulder_lift_joint", "parameters": {"fv": 2.0}},
+    {"effect": "stribeck_friction", "joint": "shoulder_lift_joint",
+     "parameters": {"fs_minus_fc": 1.0, "vs": 0.1}},
+    {"effect": "position_ripple", "joint": "wrist_3_joint",
+     "parameters": {"b1": .1, "b2": .2, "b3": .3, "b4": .4}},
+    {"effect": "stribeck_fourier", "joint": "elbow_joint", "parameters": {
+        f"{k}{s}": v for s in ("_pos", "_neg") for k, v in zip("abcdefgh", [1, .5, .3, 10, .1, .2, .1, .05])}},
+    {"effect": "rotor_inertia", "joint": "elbow_joint", "parameters": {"inertia": 0.2}},
+    {"effect": "payload", "joint": None, "parameters": {"mass": 2.0, "com": [0, 0, 0.05]}},
+    {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
+    {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
+    {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}},
+]
+
 
 def _link(name, m, lc, I):
     return f"""

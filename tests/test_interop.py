@@ -232,6 +232,24 @@ def test_ecos_runs_end_cleanly_with_the_pyinit_shim(observer):
     assert res["runs"] == 6 and res["died"] == 0 and res["preload"] == "pyinit shim"
 
 
+def test_fmpy_host_runs_end_cleanly_with_the_malloc_tunable(observer, recording):
+    """The Python-host exit abort (docs/interop.md): with the tunable no run may abort at exit."""
+    cp = _cli("hosts", "exit-check", observer[0], "--host", "fmpy", "--input", str(recording[0]),
+              "--stop-time", "2.99", "--step", "0.01", "--runs", "8")
+    assert cp.returncode == 0, cp.stderr
+    res = json.loads(cp.stdout.strip().splitlines()[-1])
+    assert res["runs"] == 8 and res["died"] == 0 and "tcache_count=65535" in res["malloc"]
+
+
+def test_exit_safe_env_adds_the_tunable_once_and_keeps_others():
+    from cobot_observer.fmpy_cli import EXIT_SAFE_TUNABLE, exit_safe_env
+    assert exit_safe_env({})["GLIBC_TUNABLES"] == EXIT_SAFE_TUNABLE
+    env = exit_safe_env({"GLIBC_TUNABLES": "glibc.malloc.check=0", "X": "1"})
+    assert env["GLIBC_TUNABLES"] == f"glibc.malloc.check=0:{EXIT_SAFE_TUNABLE}" and env["X"] == "1"
+    mine = {"GLIBC_TUNABLES": "glibc.malloc.tcache_count=7"}
+    assert exit_safe_env(mine) == mine                   # a user's own choice wins
+
+
 @pytest.mark.skipif(not HAVE["ecos"], reason="ecos host package not installed")
 def test_native_host_needs_the_venv_bin_first_on_path_pythonpath_is_not_enough(tmp_path):
     """docs/interop.md: pinocchio (cmeel packaging) is reachable only through a .pth file,

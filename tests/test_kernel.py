@@ -15,22 +15,10 @@ from cobot_observer.build import build_fmu, compile_kernel, model_files
 from cobot_observer_core import MomentumObserver, load_model
 from cobot_observer_core import kernel
 from cobot_observer_core.params import params_from_dict
+from arms import EVERY_EFFECT
 from test_fmu_lifecycle import DT, Instance, motion
 
-EFFECTS = [
-    {"effect": "coulomb_friction", "joint": "shoulder_pan_joint", "parameters": {"fc": 2.0}},
-    {"effect": "viscous_friction", "joint": "shoulder_lift_joint", "parameters": {"fv": 2.0}},
-    {"effect": "stribeck_friction", "joint": "shoulder_lift_joint",
-     "parameters": {"fs_minus_fc": 1.0, "vs": 0.1}},
-    {"effect": "position_ripple", "joint": "wrist_3_joint",
-     "parameters": {"b1": .1, "b2": .2, "b3": .3, "b4": .4}},
-    {"effect": "stribeck_fourier", "joint": "elbow_joint", "parameters": {
-        f"{k}{s}": v for s in ("_pos", "_neg") for k, v in zip("abcdefgh", [1, .5, .3, 10, .1, .2, .1, .05])}},
-    {"effect": "rotor_inertia", "joint": "elbow_joint", "parameters": {"inertia": 0.2}},
-    {"effect": "payload", "joint": None, "parameters": {"mass": 2.0, "com": [0, 0, 0.05]}},
-    {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
-    {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
-]
+EFFECTS = [e for e in EVERY_EFFECT if e["effect"] != "time_delay"]   # the delay line runs in numpy
 
 
 @pytest.fixture(scope="module")

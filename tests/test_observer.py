@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from arms import pendulum_urdf, planar_2r_urdf, simulate
+from arms import EVERY_EFFECT, pendulum_urdf, planar_2r_urdf, simulate
 from cobot_observer_core import MomentumObserver, load_model, run_offline
 from cobot_observer_core.params import params_from_dict
 
@@ -37,16 +37,9 @@ def test_residual_follows_first_order_response_to_torque_step(tmp_path, arm):
 
 
 def test_offline_equals_streaming_with_every_effect(ur10e_urdf):
-    effects = [
-        {"effect": "coulomb_friction", "joint": "shoulder_pan_joint", "parameters": {"fc": 2.0}},
-        {"effect": "stribeck_fourier", "joint": "elbow_joint", "parameters": {
-            f"{k}{s}": v for s in ("_pos", "_neg") for k, v in zip("abcdefgh", [1, .5, .3, 10, .1, .2, .1, .05])}},
-        {"effect": "rotor_inertia", "joint": "elbow_joint", "parameters": {"inertia": 0.2}},
-        {"effect": "payload", "joint": None, "parameters": {"mass": 2.0, "com": [0, 0, 0.05]}},
-        {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
-        {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
-        {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}},
-    ]
+    from cobot_observer_core.effects import EFFECTS
+    effects = EVERY_EFFECT
+    assert {e["effect"] for e in effects} == set(EFFECTS)
     for fv in ("raw", "filtered"):
         p = params_from_dict({"format": "cobot-observer-params", "version": 1, "effects": effects,
                               "observer": {"friction_velocity": fv}}, "t")

@@ -43,9 +43,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-# Imported eagerly on purpose: measured on this project's FMUs, a Python host (fmpy simulate)
-# aborted at process exit with glibc heap corruption in 19 of 40 runs when the FMU did not load
-# scipy.signal, and in 0 of 30 when it did (docs/interop.md, "Exit aborts").
+# Imported eagerly on purpose: a Python host (fmpy simulate) aborted at process exit in 19 of 40
+# runs when the FMU did not load scipy.signal, 1 of 30 when it did. The cause is pythonfmu's
+# exit-time use-after-free; the import only moves the heap layout (docs/interop.md, "Exit aborts").
 from scipy.signal import lfilter
 
 from .contact import ForceEstimator, contact_link_index
