@@ -3,7 +3,7 @@
     hosts env [--shell sh|powershell|cmd] [--no-shim]   environment a native host needs
     hosts run {ecos,libcosim} SYSTEM --out DIR [...]    one FMU (optionally fed a recording) or an SSP
     hosts compare SCENARIO --out DIR                    our fmpy master vs ecos vs libcosim on the SSP
-    hosts exit-check SYSTEM [--runs N] [--no-shim]      how often ecos dies at process exit
+    hosts exit-check SYSTEM [--runs N] [--no-shim] [--no-tunable]   how often ecos dies at process exit
     hosts exit-check FMU --host fmpy [--input CSV] [--no-tunable]   the same for fmpy simulate
 """
 from __future__ import annotations
@@ -28,6 +28,8 @@ def _cmd_env(a) -> int:
     if sys.platform.startswith("linux"):
         print(f"{c} libpython: {hosts.libpython_path()}")
         print(f"{c} preload: {'pyinit shim ' + str(shim) + ' (clean exit)' if shim else 'libpython only'}")
+        print(f"{c} malloc: {hosts.EXIT_SAFE_TUNABLE} (keeps the exit-time writes into freed memory "
+              "harmless)")
     for line in hosts.shell_lines(changes, a.shell):
         print(line)
     return 0
@@ -242,14 +244,17 @@ def _cmd_exit_check(a) -> int:
     died = []
     with tempfile.TemporaryDirectory(prefix="cobot_exitcheck_") as tmp:
         for k in bar(range(a.runs), total=a.runs, desc="ecos runs", unit="run"):
-            run = hosts.run_ecos(system, a.stop_time, a.step, Path(tmp) / str(k), shim=not a.no_shim)
+            run = hosts.run_ecos(system, a.stop_time, a.step, Path(tmp) / str(k), shim=not a.no_shim,
+                                 tunable=not a.no_tunable)
             if run.exit_signal or run.returncode != 0:
                 died.append(run.exit_signal or str(run.returncode))
     mode = "libpython only (no shim)" if a.no_shim else "pyinit shim" if hosts.pyinit_shim() else \
         "libpython only (no C compiler for the shim)"
-    print(f"ecos + {system.name}, preload {mode}: {len(died)}/{a.runs} runs died at exit "
+    malloc = "default malloc" if a.no_tunable else f"GLIBC_TUNABLES={hosts.EXIT_SAFE_TUNABLE}"
+    print(f"ecos + {system.name}, preload {mode}, {malloc}: {len(died)}/{a.runs} runs died at exit "
           f"after complete results {sorted(set(died)) if died else ''}")
-    print(json.dumps({"system": str(system), "runs": a.runs, "died": len(died), "preload": mode}))
+    print(json.dumps({"system": str(system), "runs": a.runs, "died": len(died), "preload": mode,
+                      "malloc": malloc}))
     return 0
 
 
@@ -323,5 +328,5 @@ def register(sub) -> None:
                    help="fmpy: `python -m fmpy simulate` (a Python host) instead of ecos")
     x.add_argument("--input", help="fmpy: input CSV for the FMU (e.g. a recording for the observer)")
     x.add_argument("--no-tunable", action="store_true",
-                   help="fmpy: without the glibc malloc tunable that keeps the exit write harmless")
+                   help="without the glibc malloc tunable that keeps the exit-time writes harmless")
     x.set_defaults(func=_cmd_exit_check)

@@ -15,7 +15,6 @@ complete, correct run; callers check completeness themselves.
 from __future__ import annotations
 
 import csv
-import os
 import signal
 import subprocess
 import sys
@@ -24,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-EXIT_SAFE_TUNABLE = "glibc.malloc.tcache_count=65535"   # 65535: glibc's maximum (MAX_TCACHE_COUNT)
+from .hosts import EXIT_SAFE_TUNABLE, exit_safe_env  # noqa: F401  (re-exported for callers)
+
 HEAP_MESSAGES = ("free(): corrupted", "corrupted double-linked list", "corrupted size vs. prev_size",
                  "malloc(): ", "double free or corruption")
 
@@ -47,15 +47,6 @@ def read_fmpy_csv(path: Path) -> dict[str, np.ndarray]:
     head = rows[0]
     data = np.array([[1.0 if x == "True" else 0.0 if x == "False" else float(x) for x in r] for r in rows[1:]])
     return {h: data[:, i] for i, h in enumerate(head)}
-
-
-def exit_safe_env(base: dict | None = None) -> dict[str, str]:
-    """The environment with the glibc tunable that keeps pythonfmu's exit-time write harmless."""
-    env = dict(os.environ if base is None else base)
-    tunables = env.get("GLIBC_TUNABLES", "")
-    if "glibc.malloc.tcache_count" not in tunables:
-        env["GLIBC_TUNABLES"] = f"{tunables}:{EXIT_SAFE_TUNABLE}" if tunables else EXIT_SAFE_TUNABLE
-    return env
 
 
 def simulate_cli(fmu: Path, out: Path, args: list[str], timeout: float = 600,

@@ -117,9 +117,27 @@ def pyinit_shim(cache: Path = CACHE, compiler: str | None = None) -> Path | None
     return out
 
 
-def native_env(base: dict | None = None, shim: bool = True) -> dict[str, str]:
+#: glibc malloc tunable that makes the exit-time writes into freed memory (pythonfmu's
+#: finalizePythonInterpreter, scipy._uarray's teardown; docs/interop.md) land in tcache chunks,
+#: where they are harmless. 65535: glibc's maximum tcache count.
+EXIT_SAFE_TUNABLE = "glibc.malloc.tcache_count=65535"
+
+
+def exit_safe_env(base: dict | None = None) -> dict[str, str]:
+    """``base`` (default os.environ) with :data:`EXIT_SAFE_TUNABLE` added to GLIBC_TUNABLES
+    (a tcache_count the user set stays)."""
+    env = dict(os.environ if base is None else base)
+    tunables = env.get("GLIBC_TUNABLES", "")
+    if "glibc.malloc.tcache_count" not in tunables:
+        env["GLIBC_TUNABLES"] = f"{tunables}:{EXIT_SAFE_TUNABLE}" if tunables else EXIT_SAFE_TUNABLE
+    return env
+
+
+def native_env(base: dict | None = None, shim: bool = True, tunable: bool = True) -> dict[str, str]:
     """``base`` (default os.environ) plus what a native host needs to run this project's FMUs."""
     env = dict(os.environ if base is None else base)
+    if tunable and sys.platform.startswith("linux"):
+        env = exit_safe_env(env)
     first = [str(env_bin_dir())]
     if os.name == "nt":   # the FMU's DLL imports python3.dll: the base installation must be on PATH too
         first.append(str(Path(sys.base_prefix)))
@@ -136,10 +154,11 @@ def native_env(base: dict | None = None, shim: bool = True) -> dict[str, str]:
     return env
 
 
-def env_changes(shim: bool = True) -> dict[str, str]:
-    """The variables a native host needs (PATH, and LD_PRELOAD on Linux), as :func:`native_env` sets them."""
-    env = native_env(shim=shim)
-    keys = ["PATH", "LD_PRELOAD", "DYLD_INSERT_LIBRARIES"]
+def env_changes(shim: bool = True, tunable: bool = True) -> dict[str, str]:
+    """The variables a native host needs (PATH; on Linux LD_PRELOAD and GLIBC_TUNABLES), as
+    :func:`native_env` sets them."""
+    env = native_env(shim=shim, tunable=tunable)
+    keys = ["PATH", "LD_PRELOAD", "DYLD_INSERT_LIBRARIES", "GLIBC_TUNABLES"]
     return {k: env[k] for k in keys if k in env}
 
 
@@ -350,7 +369,7 @@ def read_ecos_csv(path: Path, step: float, single_instance: str | None = None) -
 def run_ecos(system: str | Path, stop_time: float, step: float, work_dir: str | Path,
              inputs: tuple[np.ndarray, dict[str, np.ndarray]] | None = None,
              log_variables: dict[str, list[str]] | None = None, shim: bool = True,
-             timeout: float = 900.0, env: dict[str, str] | None = None) -> HostRun:
+             timeout: float = 900.0, env: dict[str, str] | None = None, tunable: bool = True) -> HostRun:
     """Simulate an FMU or SSP with the ecos CLI in ``work_dir``; exactly stop_time/step steps.
 
     ``inputs`` (FMU only): (t, {input: column}); ``doStep(t_k)`` sees sample k.
@@ -378,7 +397,7 @@ def run_ecos(system: str | Path, stop_time: float, step: float, work_dir: str | 
     if log_variables:
         comps = {("instance" if kind == "fmu" else k): v for k, v in log_variables.items()}
         cmd += ["--csvConfig", str(_ecos_csv_config(work / "csv_config.xml", comps))]
-    env = native_env(shim=shim) if env is None else env
+    env = native_env(shim=shim, tunable=tunable) if env is None else env
     csv_path = work / f"{system.stem}.csv"
     csv_path.unlink(missing_ok=True)
     t0 = time.perf_counter()
@@ -606,10 +625,13 @@ def run_host_subprocess(host: str, system: str | Path, stop_time: float, step: f
         cmd += ["--input", str(recording)]
     if not shim:
         cmd.append("--no-shim")
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    # a Python host (libcosim runs in this process): the same exit-time writes, the same tunable
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL,
+                          env=exit_safe_env() if sys.platform.startswith("linux") else None)
 
 
 __all__ = ["HOSTS", "HostError", "HostRun", "env_bin_dir", "libpython_path", "pyinit_shim", "native_env",
+           "exit_safe_env", "EXIT_SAFE_TUNABLE",
            "env_changes", "shell_lines", "ecos_executable", "ecos_version", "run_ecos", "read_ecos_csv",
            "run_libcosim", "nanoseconds", "recording_inputs", "run_host_subprocess", "SHIM_SOURCE",
            "probe_fmu"]

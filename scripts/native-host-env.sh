@@ -2,8 +2,8 @@
 # The environment a native FMI host (ecos, Simulink, OpenModelica, a C++ master) needs to run
 # cobot-observer's pythonfmu FMUs: this environment's bin first on PATH (the FMU's embedded
 # Python finds its packages through the python3 on PATH) and libpython preloaded (the FMU
-# binary does not link it), preferably through the pyinit shim that keeps hosts from dying at
-# exit. Details: docs/interop.md.
+# binary does not link it), preferably through the pyinit shim, and a glibc malloc tunable:
+# both keep hosts from dying at exit. Details: docs/interop.md.
 #
 #   bash scripts/native-host-env.sh [--no-shim] [--shell sh|powershell|cmd]   print the settings
 #   source scripts/native-host-env.sh [--no-shim]                             apply them here

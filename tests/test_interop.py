@@ -102,6 +102,7 @@ def test_env_puts_venv_bin_first_and_preloads_python():
     assert path[0] == str(Path(sys.prefix) / "bin")
     preload = lines["export LD_PRELOAD"].strip("'")
     assert Path(preload).is_file() and ("libpython" in preload or "libpyinit" in preload)
+    assert "glibc.malloc.tcache_count=65535" in lines["export GLIBC_TUNABLES"]
     cp = _cli("hosts", "env", "--no-shim", "--shell", "powershell")
     assert cp.returncode == 0 and "$env:LD_PRELOAD" in cp.stdout and "libpython" in cp.stdout
 
@@ -226,10 +227,21 @@ def test_ecos_runs_end_cleanly_with_the_pyinit_shim(observer):
     from cobot_observer.hosts import pyinit_shim
     if pyinit_shim() is None:
         pytest.fail("no C compiler / Python.h to build the pyinit shim (CI has both)")
-    cp = _cli("hosts", "exit-check", observer[0], "--runs", "6")
+    cp = _cli("hosts", "exit-check", observer[0], "--runs", "6", "--no-tunable")
     assert cp.returncode == 0, cp.stderr
     res = json.loads(cp.stdout.strip().splitlines()[-1])
     assert res["runs"] == 6 and res["died"] == 0 and res["preload"] == "pyinit shim"
+    assert res["malloc"] == "default malloc"
+
+
+@pytest.mark.skipif(not HAVE["ecos"], reason="ecos host package not installed")
+def test_ecos_runs_end_cleanly_with_the_malloc_tunable_alone(observer):
+    """Without the shim (7-10/30 die at exit, docs/interop.md) the glibc tunable alone suffices."""
+    cp = _cli("hosts", "exit-check", observer[0], "--runs", "8", "--no-shim")
+    assert cp.returncode == 0, cp.stderr
+    res = json.loads(cp.stdout.strip().splitlines()[-1])
+    assert res["runs"] == 8 and res["died"] == 0 and "tcache_count=65535" in res["malloc"]
+    assert res["preload"] == "libpython only (no shim)"
 
 
 def test_fmpy_host_runs_end_cleanly_with_the_malloc_tunable(observer, recording):
@@ -242,7 +254,7 @@ def test_fmpy_host_runs_end_cleanly_with_the_malloc_tunable(observer, recording)
 
 
 def test_exit_safe_env_adds_the_tunable_once_and_keeps_others():
-    from cobot_observer.fmpy_cli import EXIT_SAFE_TUNABLE, exit_safe_env
+    from cobot_observer.hosts import EXIT_SAFE_TUNABLE, exit_safe_env
     assert exit_safe_env({})["GLIBC_TUNABLES"] == EXIT_SAFE_TUNABLE
     env = exit_safe_env({"GLIBC_TUNABLES": "glibc.malloc.check=0", "X": "1"})
     assert env["GLIBC_TUNABLES"] == f"glibc.malloc.check=0:{EXIT_SAFE_TUNABLE}" and env["X"] == "1"
