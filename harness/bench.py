@@ -613,8 +613,12 @@ def markdown(res: dict, command: str) -> str:
          f"pinocchio {m['pinocchio']}, fmpy {m['fmpy']}, pythonfmu {m['pythonfmu']}  "),
          (f"Load average at start/end: {m['loadavg_start']} / {m['loadavg_end']}; "
          f"started {res['started']}, {res['wall_s']:.0f} s wall"), "",
-         "## Targets (ratios measured in this run)", "",
-         "| what | measured | target | | detail |", "|---|---|---|---|---|"]
+         "## Targets (ratios measured in this run)", ""]
+    if res["quick"]:
+        L += [("**Quick run**: few rounds and short co-simulations (start-up — FMU extraction and "
+               "instantiation, tens of ms — is not amortised, so the co-simulation ratio reads low). "
+               "The targets are judged on the full run (`cobot-observer bench --out DIR`)."), ""]
+    L += ["| what | measured | target | | detail |", "|---|---|---|---|---|"]
     for t in res["targets"]:
         verdict = "PASS" if t["pass"] else "FAIL"
         L.append(f"| {t['what']} | {_fmt(t['measured'])} {t['unit']} | {t['op']} {_fmt(t['target'])} | "

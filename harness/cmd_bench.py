@@ -26,6 +26,8 @@ def _cmd_bench(a) -> int:
     for t in res["targets"]:
         print(f"{'PASS' if t['pass'] else 'FAIL'}  {t['what']}: {t['measured']:.4g} {t['unit']} "
               f"(target {t['op']} {t['target']:g}; {t['detail']})")
+    if a.quick:
+        print("quick run: short co-simulations do not amortise start-up; judge the targets on the full run")
     print(f"wrote {a.out}/bench.json, bench.md")
     return 0
 
