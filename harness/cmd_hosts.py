@@ -262,7 +262,8 @@ def _exit_check_fmpy(a, system: Path) -> int:
     """``fmpy simulate`` (a Python host) N times: how often it aborts at exit after a complete result."""
     import tempfile
 
-    from .fmpy_cli import EXIT_SAFE_TUNABLE, simulate_cli
+    from .fmpy_cli import simulate_cli
+    from .hosts import EXIT_SAFE_TUNABLE
     from .progress import bar
     if system.suffix.lower() != ".fmu":
         raise UserError("--host fmpy runs one FMU (.fmu), not an SSP")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .hosts import EXIT_SAFE_TUNABLE, exit_safe_env  # noqa: F401  (re-exported for callers)
+from .hosts import exit_safe_env
 
 HEAP_MESSAGES = ("free(): corrupted", "corrupted double-linked list", "corrupted size vs. prev_size",
                  "malloc(): ", "double free or corruption")

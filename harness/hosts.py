@@ -124,9 +124,11 @@ EXIT_SAFE_TUNABLE = "glibc.malloc.tcache_count=65535"
 
 
 def exit_safe_env(base: dict | None = None) -> dict[str, str]:
-    """``base`` (default os.environ) with :data:`EXIT_SAFE_TUNABLE` added to GLIBC_TUNABLES
-    (a tcache_count the user set stays)."""
+    """``base`` (default os.environ) with :data:`EXIT_SAFE_TUNABLE` added to GLIBC_TUNABLES on
+    Linux (a tcache_count the user set stays)."""
     env = dict(os.environ if base is None else base)
+    if not sys.platform.startswith("linux"):
+        return env
     tunables = env.get("GLIBC_TUNABLES", "")
     if "glibc.malloc.tcache_count" not in tunables:
         env["GLIBC_TUNABLES"] = f"{tunables}:{EXIT_SAFE_TUNABLE}" if tunables else EXIT_SAFE_TUNABLE
@@ -136,7 +138,7 @@ def exit_safe_env(base: dict | None = None) -> dict[str, str]:
 def native_env(base: dict | None = None, shim: bool = True, tunable: bool = True) -> dict[str, str]:
     """``base`` (default os.environ) plus what a native host needs to run this project's FMUs."""
     env = dict(os.environ if base is None else base)
-    if tunable and sys.platform.startswith("linux"):
+    if tunable:
         env = exit_safe_env(env)
     first = [str(env_bin_dir())]
     if os.name == "nt":   # the FMU's DLL imports python3.dll: the base installation must be on PATH too
@@ -627,7 +629,7 @@ def run_host_subprocess(host: str, system: str | Path, stop_time: float, step: f
         cmd.append("--no-shim")
     # a Python host (libcosim runs in this process): the same exit-time writes, the same tunable
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL,
-                          env=exit_safe_env() if sys.platform.startswith("linux") else None)
+                          env=exit_safe_env())
 
 
 __all__ = ["HOSTS", "HostError", "HostRun", "env_bin_dir", "libpython_path", "pyinit_shim", "native_env",

@@ -117,22 +117,23 @@ class ObserverFmu:
             self.slave.log("observer step: numpy reference (compiled_kernel = false)", _status("ok"))
             return
         lib_path = kernel.library_path(self.resources)
-        why = kernel.unsupported(self.obs)
-        if why is None:
-            try:
-                lib = kernel.load_library(lib_path)
-            except OSError as exc:
-                why = f"no usable compiled kernel ({exc})"
-        if why is not None:
-            self.slave.log(f"observer step: numpy reference; {why}", _status("warning"))
-            return
         T, one = self.table, lambda vr: slice(vr, vr + 1)
         io = kernel.KernelIO(self.n, inputs=self._inputs, r=T.reals[self.r], tau_f=T.reals[self.tau_f],
                              F=T.reals[self.F], collision=T.bools[self.col],
                              collision_any=T.bools[one(self.col_any)], contact=T.bools[self.con],
                              contact_any=T.bools[one(self.con_any)], fault=T.bools[one(self.fault)],
                              link=T.ints[one(self.link)])
-        self.kernel = kernel.CompiledStep(lib, self.obs, io, self._in_limit)
+        try:
+            lib = kernel.load_library(lib_path)
+        except OSError as exc:
+            self.slave.log(f"observer step: numpy reference; no usable compiled kernel ({exc})",
+                           _status("warning"))
+            return
+        try:
+            self.kernel = kernel.CompiledStep(lib, self.obs, io, self._in_limit)
+        except ValueError as exc:          # kernel.unsupported: the model needs the numpy step
+            self.slave.log(f"observer step: numpy reference; {exc}", _status("warning"))
+            return
         self.slave.log(f"observer step: compiled ({lib_path.parent.name}/{lib_path.name})", _status("ok"))
 
     def _apply_parameters(self, initial: bool = False) -> None:

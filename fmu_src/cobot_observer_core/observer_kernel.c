@@ -236,8 +236,8 @@ int64_t cobs_post(cobs_t *o)
             w += 1.0;
             widen = (w > 0.0 ? w : 0.0) * o->ssm[j];
         }
-        o->collision[j] = o->widen ? a > o->th[j] + widen : a > o->th[j];
-        o->contact[j] = o->widen ? a > o->cth[j] + widen : a > o->cth[j];
+        o->collision[j] = a > o->th[j] + widen;          /* widen = 0 exactly when off */
+        o->contact[j] = a > o->cth[j] + widen;
         if (o->contact[j])
             link = j + 1;
     }
