@@ -164,14 +164,20 @@ def load_campaign(path: str | Path) -> dict:
 
 
 def truth_params(sp: dict, out_dir: Path) -> Path | None:
-    """The plant's parameter file: the spec's, or the model's with friction scaled (``truth``)."""
+    """The plant's parameter file: the spec's, or ``truth``: {"params": a parameter file of its own
+    (relative to the spec; e.g. a stick-slip law the observer does not have), default the model's;
+    "friction_scale": every linear friction coefficient of it scaled (default 1)}."""
     if sp["_plant_params"] is not None:
         return sp["_plant_params"]
     truth = sp.get("truth")
     if not truth:
         return sp["_params"]
+    unknown = sorted(set(truth) - {"params", "friction_scale"})
+    if unknown:
+        raise ModelError(f"campaign spec {sp['_path']}: truth: unknown key(s) {unknown}")
     scale = float(truth.get("friction_scale", 1.0))
-    p: Params = load_params(sp["_params"]) if sp["_params"] is not None else Params()
+    source = (Path(sp["_path"]).parent / truth["params"]).resolve() if truth.get("params") else sp["_params"]
+    p: Params = load_params(source) if source is not None else Params()
     for e in p.effects:
         spec = fx.EFFECTS[e.effect]
         if spec.kind != "friction":
@@ -180,7 +186,7 @@ def truth_params(sp: dict, out_dir: Path) -> Path | None:
             base = k[:-4] if k.endswith(fx.SUFFIXES) else k
             if base not in spec.nonlinear:
                 e.parameters[k] = v * scale
-    p.extra["truth"] = {"from": str(sp["_params"]), "friction_scale": scale}
+    p.extra["truth"] = {"from": str(source), "friction_scale": scale}
     path = Path(out_dir) / "inputs" / "truth_params.json"
     save_params(p, path)
     return path

@@ -75,6 +75,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
 
     opt = opt or Options()
     model = load_model(urdf, params)
+    model.require_observer_expressible("diagnose")
     recs = [read_recording(p, model.n) for p in recordings]
     vrecs = [read_recording(p, model.n) for p in validate]
     for r in recs + vrecs:

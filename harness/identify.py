@@ -320,6 +320,7 @@ def identify(urdf, params, recordings, out_dir, *, settings: Settings | None = N
         raise ModelError("no recordings given")
     base = load_params(params) if params is not None else Params()
     model = load_model(urdf, base)
+    model.require_observer_expressible("identify")
     recs = [read_recording(p, model.n) for p in recordings]
     held_out = [read_recording(p, model.n) for p in validate]
     gw = [w for r in recs + held_out for w in r.warnings]

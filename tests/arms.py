@@ -23,6 +23,9 @@ EVERY_EFFECT = [
     {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
     {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
     {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}},
+    # plant-only: load_model accepts it, the observer (and its compiled kernel) never evaluates it
+    {"effect": "lugre_friction", "joint": "wrist_2_joint",
+     "parameters": {"fc": 1.0, "fs": 1.4, "vs": 0.05, "sigma0": 7000.0, "sigma1": 50.0, "fv": 0.5}},
 ]
 
 

@@ -53,6 +53,7 @@ class Effect:
     nonlinear: tuple[str, ...] = ()  # parameters that do not enter linearly
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     default: Mapping[str, float] = field(default_factory=dict)  # neutral values
+    plant_only: bool = False       # the plant simulates it; the observer's model cannot express it
 
     # ---- parameter handling -------------------------------------------------
     def parameter_names(self, parameters: Mapping[str, object]) -> list[str]:
@@ -233,6 +234,72 @@ register(FrictionEffect(
     "the paper's eq. 17 per direction: a qd + b + c exp(-d qd^2) + e sin q + f cos q"
     " + g sin 2q + h cos 2q", directional=True, nonlinear=("d",), law=_eq17,
     bounds={"d": (0.0, 1e6)}, default={k: 0.0 for k in "abcdefgh"}))
+
+
+# ---------------------------------------------------------------------------
+# Stick-slip friction with an internal state: the plant's truth only
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StickSlipFriction(Effect):
+    """LuGre friction (Canudas de Wit, Olsson, Astrom & Lischinsky, IEEE TAC 40(3), 1995).
+
+    A bristle deflection z [rad] per joint carries the stiction:
+
+        g(qd)  = fc + (fs - fc) exp(-(qd/vs)^2)            Stribeck curve [N*m]
+        dz/dt  = qd - sigma0 |qd| z / g(qd)
+        tau_f  = sigma0 z + sigma1 dz/dt + fv qd
+
+    Why LuGre rather than Karnopp: Karnopp's stick test needs the net torque on
+    the joint *without* friction, i.e. the coupled multi-joint forward dynamics
+    solved for the friction that zeroes the acceleration of every stuck joint at
+    once (an LCP in DART terms). LuGre only needs a state the plant's own
+    integrator carries next to (q, qd), gives presliding (a held joint deflects
+    by at most fs/sigma0 and then stops), breakaway at fs, the Stribeck drop and
+    stick-slip, and never evaluates sgn(qd) or a zero-velocity band.
+
+    ``plant_only``: the observer's friction basis (effects.BASIS) is a function
+    of (q, qd) only, so it cannot evaluate a law with a state. ``load_model``
+    accepts the entry and keeps it in ``ArmModel.plant_only_friction``; the
+    observer's ``friction_torque`` (and the compiled kernel) never include it.
+    """
+
+    def check_values(self, values: dict, where: str) -> None:
+        super().check_values(values, where)
+        if values["fs"] < values["fc"]:
+            raise ModelError(f"{where}: effect '{self.name}' needs fs >= fc (breakaway at least the "
+                             f"Coulomb level), got fs = {values['fs']}, fc = {values['fc']}")
+
+    @staticmethod
+    def stribeck(qd, values):
+        """g(qd) [N*m]: the steady-state sliding friction without the viscous part."""
+        fc, fs, vs = values["fc"], values["fs"], values["vs"]
+        return fc + (fs - fc) * np.exp(-(np.asarray(qd, float) / vs) ** 2)
+
+    def bristle_rate(self, z, qd, values):
+        """dz/dt [rad/s]."""
+        qd = np.asarray(qd, float)
+        return qd - values["sigma0"] * np.abs(qd) * z / self.stribeck(qd, values)
+
+    def torque(self, z, qd, values):
+        """tau_f [N*m] at bristle state z and velocity qd (no position dependence)."""
+        qd = np.asarray(qd, float)
+        return values["sigma0"] * z + values["sigma1"] * self.bristle_rate(z, qd, values) + values["fv"] * qd
+
+    def regressor(self, ctx: RegressorContext, j: int, values):
+        raise ModelError(f"effect '{self.name}' is plant-only (a LuGre law with a bristle state): it "
+                         "has no regressor in the observer's friction basis; identification and diagnosis "
+                         "cannot fit it")
+
+
+register(StickSlipFriction(
+    "lugre_friction", ("fc", "fs", "vs", "sigma0", "sigma1", "fv"),
+    {"fc": NM, "fs": NM, "vs": RAD_S, "sigma0": "N.m/rad", "sigma1": NMS, "fv": NMS},
+    "stick-slip (LuGre): bristle state z, dz/dt = qd - sigma0 |qd| z / g(qd), "
+    "g = fc + (fs - fc) exp(-(qd/vs)^2), tau_f = sigma0 z + sigma1 dz/dt + fv qd; plant-only",
+    nonlinear=("vs", "sigma0", "sigma1"), plant_only=True,
+    bounds={"fc": (0.0, 1e4), "fs": (1e-9, 1e4), "vs": (1e-6, 1e3), "sigma0": (1e-3, 1e9),
+            "sigma1": (0.0, 1e7), "fv": (0.0, 1e5)},
+    default={"fc": 1.0, "fs": 1.0, "vs": 0.05, "sigma0": 1e4, "sigma1": 0.0, "fv": 0.0}))
 
 
 # ---------------------------------------------------------------------------

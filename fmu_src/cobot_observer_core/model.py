@@ -139,6 +139,9 @@ class ArmModel:
     settings: ObserverSettings
     sources: list[str] = field(default_factory=list)
     compiled_friction: CompiledFriction | None = None
+    #: per joint, the plant-only friction effects (``Effect.plant_only``, e.g. ``lugre_friction``):
+    #: the plant simulates them, the observer does not compensate them (friction_torque excludes them)
+    plant_only_friction: list[list[tuple[fx.Effect, dict]]] = field(default_factory=list)
 
     @property
     def n(self) -> int:
@@ -179,6 +182,18 @@ class ArmModel:
         dn = self.friction_torque(Q, np.full_like(Q, -band), band)
         return np.max(np.abs(up - dn), axis=0) / 2.0
 
+    def has_plant_only_effects(self) -> bool:
+        return any(self.plant_only_friction)
+
+    def require_observer_expressible(self, what: str) -> None:
+        """ModelError if the model carries plant-only effects ``what`` cannot use."""
+        names = sorted({f"{spec.name} on {self.joint_names[j]}" for j, terms in enumerate(self.plant_only_friction)
+                        for spec, _ in terms})
+        if names:
+            raise ModelError(f"{what}: the parameter file has plant-only effect(s) ({', '.join(names)}): "
+                             "a stateful stick-slip law the observer's friction basis cannot express; use "
+                             "the observer's parameter file here (the plant-only file is the plant's truth)")
+
     def has_measurement_effects(self) -> bool:
         return bool(np.any(self.torque_offset) or np.any(self.torque_scale != 1.0)
                     or np.any(self.time_delay))
@@ -200,6 +215,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
     urdf_joints = read_urdf_joints(urdf_path)
 
     friction: list[list] = [[] for _ in range(n)]
+    plant_only: list[list] = [[] for _ in range(n)]
     rotor = np.zeros(n)
     offset, scale, delay = np.zeros(n), np.ones(n), np.zeros(n)
     payload = None
@@ -223,7 +239,10 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
                              f"which is not a movable joint of the URDF ({names})")
         idx = list(range(n)) if e.joint is None else [names.index(e.joint)]
         p = e.parameters
-        if isinstance(spec, fx.FrictionEffect):
+        if spec.plant_only:
+            plant_only[idx[0]].append((spec, p))
+            sources.append(f"{e.joint}: {spec.name} is plant-only (not in the observer's friction)")
+        elif isinstance(spec, fx.FrictionEffect):
             friction[idx[0]].append((spec, p))
         elif spec.name == "rotor_inertia":
             rotor[idx[0]] += p["inertia"]
@@ -260,7 +279,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         velocity_limit=np.array([u.velocity if u else np.inf for u in lim]),
         effort_limit=np.array([u.effort if u else np.inf for u in lim]),
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
-        settings=settings, sources=sources)
+        settings=settings, sources=sources, plant_only_friction=plant_only)
     settings.standstill_margin = (arm.static_friction_level() if obs["standstill_margin"] == "auto"
                                   else np.array(per_joint(obs["standstill_margin"], names,
                                                           "standstill_margin")))

@@ -3,6 +3,11 @@
 Physics is :class:`~.dart_arm.DartArm` (DART) with the *plant's* parameter
 file as the truth: its friction effects and rotor inertia act on the arm, and
 its torque_offset/torque_scale/time_delay effects shape the measured torque.
+Friction is the sum of the file's basis laws (coulomb, viscous, Stribeck,
+eq. 17, ...: ``ArmModel.friction_torque``, blended across zero velocity) and
+its plant-only stick-slip laws (``lugre_friction``: ``ArmModel.plant_only_friction``,
+:mod:`.stick_slip`), which have a bristle state, really stick and never go
+through a zero-velocity band.
 The controller is computed torque on the nominal rigid-body model
 (pinocchio, rotor inertia included, friction unknown to it):
 
@@ -20,6 +25,7 @@ import numpy as np
 
 from .dart_arm import DartArm
 from .model import ArmModel
+from .stick_slip import StickSlip
 
 # trajectory kinds
 HOLD, P2P, FOURIER, RAMPS, VELOCITY = 0, 1, 2, 3, 4
@@ -176,10 +182,11 @@ class Plant:
         n = self.n = model.n
         self.friction_on = friction
         fric = (lambda q, qd: model.friction_torque(q, qd)) if friction and any(model.friction_terms) else None
+        stick = StickSlip(model.plant_only_friction) if friction and model.has_plant_only_effects() else None
         self.arm = DartArm(model.urdf_path, gravity=gravity,
                            rotor_inertia=model.rotor_inertia if rotor_inertia else np.zeros(n),
                            friction=fric, internal_dt=internal_dt, joint_names=model.joint_names,
-                           integrator=integrator)
+                           integrator=integrator, stick_slip=stick)
         if model.payload is not None:
             self.arm.add_point_mass(model.payload[0], model.payload[1])
         # the controller's model: same URDF and rotor inertia, no friction
@@ -247,6 +254,14 @@ class Plant:
             d = self.retract_distance * self._r_dir
             return self._stop_q + s * d, ds / 0.2 * d, dds / 0.04 * d
         return None  # floating: no position control
+
+    def commanded(self, t: float, q_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q_d, qd_d): the position and velocity the controller commands at t (``desired``);
+        under the floating reaction (no position command) the measured q and zero velocity."""
+        des = self.desired(t)
+        if des is None:
+            return np.array(q_measured, dtype=float), np.zeros(self.n)
+        return np.array(des[0], dtype=float), np.array(des[1], dtype=float)
 
     def control(self, t: float) -> np.ndarray:
         q, qd = self.arm.q, self.arm.qd

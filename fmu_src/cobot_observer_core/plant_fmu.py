@@ -2,7 +2,8 @@
 
 At every communication point the outputs are the measured q, qd, tau of that
 instant (tau = the torque commanded from that instant on), the ground truth
-tau_ext = J^T F (eq. 2) and tau_f, the contact force and the TCP. ``stop``
+tau_ext = J^T F (eq. 2) and tau_f, the commanded q_d and qd_d, the contact
+force and the TCP. ``stop``
 latches the reaction chosen by ``reaction_mode`` (0 none, 1 stop and hold,
 2 controlled stop, 3 reflex retract along the residual inputs ``r[i]``,
 4 floating / gravity compensation) after ``brake_time``.
@@ -41,6 +42,10 @@ class PlantFmu:
         self.q_true = T.add_array("q_true", n, "real", "output", "continuous", "rad", None, "true angle")
         self.qd_true = T.add_array("qd_true", n, "real", "output", "continuous", "rad/s", None,
                                    "true velocity")
+        self.q_d = T.add_array("q_d", n, "real", "output", "continuous", "rad", None,
+                               "commanded joint position (floating reaction: the measured q)")
+        self.qd_d = T.add_array("qd_d", n, "real", "output", "continuous", "rad/s", None,
+                                "commanded joint velocity (floating reaction: 0)")
         self.fmag = T.add("contact_force", "real", "output", "continuous", "N", None,
                           "magnitude of the contact force (injected + obstacle)")
         self.tcp = T.add_array("tcp", 3, "real", "output", "continuous", "m", None, "TCP position (world)")
@@ -203,6 +208,7 @@ class PlantFmu:
         qm, qdm, taum = p.meas.measure(q, qd, p.measured_torque())
         R[self.q], R[self.qd], R[self.tau] = qm, qdm, taum
         R[self.q_true], R[self.qd_true] = q, qd
+        R[self.q_d], R[self.qd_d] = p.commanded(p.t, qm)
         R[self.tau_ext] = arm.tau_ext
         R[self.tau_f] = arm.tau_f
         f = arm.contact_force
@@ -239,6 +245,7 @@ class PlantFmu:
     def get_state(self) -> dict:
         p = self.plant
         return {"table": self.table.state(), "q": p.arm.q.tolist(), "qd": p.arm.qd.tolist(),
+                "z": p.arm.bristle.tolist(),
                 "t": p.t, "arm_time": p.arm.time, "tau_d": p.tau_d.tolist(), "stop_time": p.stop_time,
                 "stop_q": p._stop_q.tolist(), "r_dir": p._r_dir.tolist(),
                 "delay_buf": [(t, x.tolist()) for t, x in p._delay_buf],
@@ -247,7 +254,7 @@ class PlantFmu:
     def set_state(self, s: dict) -> None:
         p = self.plant
         self.table.set_state(s["table"])
-        p.arm.reset(np.array(s["q"]), np.array(s["qd"]))
+        p.arm.reset(np.array(s["q"]), np.array(s["qd"]), np.array(s["z"]))
         p.arm.time = s["arm_time"]
         p.t = s["t"]
         p.tau_d = np.array(s["tau_d"])
