@@ -1,9 +1,10 @@
 """Per-joint collision thresholds from collision-free data (``cobot-observer calibrate``).
 
 The paper sets the threshold from the extremes of the collision-free residual.
-With the observer's standstill weight w = clip(1 - |qd_f| / v_s, 0, 1) (qd_f the
-prefiltered velocity, v_s = ``standstill_velocity``) and a stated ``margin`` >= 1,
-per joint j over all calibration samples:
+With the observer's standstill weight w (``ObserverResult.rest_weight``: clip(1 - |qd_f| / v_s,
+0, 1), qd_f the prefiltered velocity, v_s = ``standstill_velocity``, where the joint counts as
+at rest by flags.py's rules, else 0) and a stated ``margin`` >= 1, per joint j over all
+calibration samples:
 
     moving  (w < rest_weight):   threshold_j         = margin * max |r_j|
     at rest (w >= rest_weight):  standstill_margin_j = max(0, max (margin * |r_j| - threshold_j) / w)
@@ -16,7 +17,10 @@ model predicts; the widening is what the resting data need, not a guess. It fade
 out linearly up to v_s, so a moving arm keeps the tight moving threshold (not
 blind) and a resting one the wide one (not alarming). Samples creeping just
 below v_s (0 < w < rest_weight) count as moving: they raise the threshold a
-little rather than inflate the widening by 1/w.
+little rather than inflate the widening by 1/w. The widening never exceeds what
+the friction model explains at rest (``cap``, the model's static friction level,
+which the observer enforces too): where the resting data need more, the moving
+threshold is raised instead, and a note says so.
 """
 from __future__ import annotations
 
@@ -27,14 +31,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from cobot_observer_core import ArmModel, ModelError, load_model, run_offline
+from cobot_observer_core import ArmModel, ModelError, load_model
 from cobot_observer_core.observer import ObserverResult, standstill_weight
 from cobot_observer_core.params import Params, load_params
 from scipy.ndimage import median_filter
 
 from .metrics import segments
 from .observe import collision_events
-from .recording import Recording, read_recording, warn
+from .recording import Recording, observe_recording, read_recording, warn
 
 DEFAULT_MARGIN = 1.2
 DEFAULT_REST_WEIGHT = 0.5
@@ -64,13 +68,13 @@ class Calibration:
     peak_moving_at: list[tuple[int, int]] = field(default_factory=list)   # (run, sample) per joint
     peak_rest_at: list[tuple[int, int]] = field(default_factory=list)
 
-    def effective(self, qd_filtered: np.ndarray) -> np.ndarray:
-        """The observer's effective threshold per sample (N, n)."""
-        return self.thresholds + self.standstill_margin * standstill_weight(qd_filtered,
-                                                                            self.standstill_velocity)
+    def effective(self, rest_weight: np.ndarray) -> np.ndarray:
+        """The observer's effective threshold per sample (N, n), from its rest weight (N, n)."""
+        return self.thresholds + self.standstill_margin * rest_weight
 
-    def flags(self, r: np.ndarray, qd_filtered: np.ndarray) -> np.ndarray:
-        return np.abs(r) > self.effective(qd_filtered)
+    def flags(self, r: np.ndarray, rest_weight: np.ndarray) -> np.ndarray:
+        """Threshold crossings (the observer's flags before latching)."""
+        return np.abs(r) > self.effective(rest_weight)
 
     def to_dict(self) -> dict:
         per = {}
@@ -86,7 +90,8 @@ class Calibration:
                 if at:
                     per[j][key] = {"run": at[i][0], "sample": at[i][1]}
         return {"method": ("threshold = margin * max|r| (moving); standstill_margin = max(0, max((margin*|r| "
-                           "- threshold)/w)) at rest, w = clip(1 - |qd_filtered|/standstill_velocity, 0, 1)"),
+                           "- threshold)/w)) at rest, w = clip(1 - |qd_filtered|/standstill_velocity, 0, 1) "
+                           "where the joint is at rest (flags.py), capped by the model's static friction"),
                 "margin": self.margin, "standstill_velocity": self.standstill_velocity,
                 "rest_weight": self.rest_weight, "per_joint": per, "sources": list(self.sources),
                 "warnings": list(self.warnings)}
@@ -95,20 +100,22 @@ class Calibration:
 def calibrate_residuals(runs: Iterable[tuple[np.ndarray, np.ndarray]], joints: Sequence[str],
                         margin: float = DEFAULT_MARGIN, standstill_velocity: float = 0.05,
                         rest_weight: float = DEFAULT_REST_WEIGHT,
-                        sources: Sequence[str] | None = None) -> Calibration:
-    """Thresholds from (r, qd_filtered) pairs of collision-free runs, each (N_k, n)."""
+                        sources: Sequence[str] | None = None, cap: np.ndarray | None = None) -> Calibration:
+    """Thresholds from (r, w) pairs of collision-free runs, each (N_k, n): the residual and the
+    observer's rest weight (``ObserverResult.rest_weight``). ``cap`` (n): the most widening the
+    observer allows per joint (its model's static friction level); None = no cap."""
     if not (math.isfinite(margin) and margin >= 1.0):
         raise ModelError(f"margin must be a number >= 1 (a factor on the collision-free peak), got {margin}")
     if not (0.0 < rest_weight <= 1.0):
         raise ModelError(f"rest weight must be in (0, 1], got {rest_weight}")
     n = len(joints)
     A, W, offsets = [], [], [0]
-    for r, qdf in runs:
-        r, qdf = np.asarray(r, dtype=float), np.asarray(qdf, dtype=float)
-        if r.ndim != 2 or r.shape[1] != n or r.shape != qdf.shape:
-            raise ModelError(f"residual of shape {r.shape} / velocity {qdf.shape} does not fit {n} joints")
+    for r, w in runs:
+        r, w = np.asarray(r, dtype=float), np.asarray(w, dtype=float)
+        if r.ndim != 2 or r.shape[1] != n or r.shape != w.shape:
+            raise ModelError(f"residual of shape {r.shape} / rest weight {w.shape} does not fit {n} joints")
         A.append(np.abs(r))
-        W.append(standstill_weight(qdf, standstill_velocity))
+        W.append(w)
         offsets.append(offsets[-1] + len(r))
     if not A:
         raise ModelError("calibration needs at least one collision-free run")
@@ -141,6 +148,11 @@ def calibrate_residuals(runs: Iterable[tuple[np.ndarray, np.ndarray]], joints: S
             pk_rest[j] = A[rest, j].max()
             need = (margin * A[rest, j] - th[j]) / W[rest, j]
             ssm[j] = _ceil(max(0.0, float(need.max())))
+            if cap is not None and ssm[j] > cap[j]:
+                ssm[j] = math.floor(cap[j] * 1000) / 1000
+                th[j] = max(th[j], _ceil(float(np.max(margin * A[rest, j] - ssm[j] * W[rest, j]))))
+                notes.append(f"joint {joints[j]}: the resting data need more widening than the friction "
+                             f"model explains at rest ({cap[j]:.3g} N·m); its moving threshold covers the rest")
     return Calibration(list(joints), th, ssm, float(margin), float(standstill_velocity), float(rest_weight),
                        pk_mov, pk_rest, n_mov, n_rest, list(sources or []), notes, at_mov, at_rest)
 
@@ -177,7 +189,7 @@ def observe_all(model: ArmModel, paths: Sequence[str | Path], desc: str = "obser
     for path in bar(list(paths), desc=desc, unit="recording"):
         rec = read_recording(path, model.n)
         warn(rec.warnings)
-        out.append(Observed(str(path), rec, run_offline(model, rec.time, rec.q, rec.qd, rec.tau)))
+        out.append(Observed(str(path), rec, observe_recording(model, rec)))
     return out
 
 
@@ -188,10 +200,10 @@ def file_digest(path: str | Path) -> str:
 def calibrate_recordings(model: ArmModel, paths: Sequence[str | Path], margin: float = DEFAULT_MARGIN,
                          rest_weight: float = DEFAULT_REST_WEIGHT) -> tuple[Calibration, list[Observed]]:
     observed = observe_all(model, paths, "calibration")
-    cal = calibrate_residuals([(o.result.r, o.result.qd_filtered) for o in observed], model.joint_names,
+    cal = calibrate_residuals([(o.result.r, o.result.rest_weight) for o in observed], model.joint_names,
                               margin, model.settings.standstill_velocity, rest_weight,
                               [f"{o.name} ({len(o.recording)} samples, sha256 {file_digest(o.path)})"
-                               for o in observed])
+                               for o in observed], cap=model.static_friction_level())
     return cal, observed
 
 
@@ -279,15 +291,16 @@ def margin_sensitivity(model: ArmModel, cal_obs: list[Observed], held: list[Obse
                        rest_weight: float, bursts: BurstSettings,
                        margins: Sequence[float] = SENSITIVITY_MARGINS) -> list[dict]:
     """Re-threshold the same residuals at other margins: held-out alarms and pushes flagged."""
-    runs = [(o.result.r, o.result.qd_filtered) for o in cal_obs]
+    runs = [(o.result.r, o.result.rest_weight) for o in cal_obs]
     refs = {o.name: torque_bursts(o.recording, bursts) for o in pushes}
     rows = []
     for m in margins:
-        c = calibrate_residuals(runs, model.joint_names, m, model.settings.standstill_velocity, rest_weight)
-        held_alarms = sum(len(segments(c.flags(o.result.r, o.result.qd_filtered).any(axis=1))) for o in held)
+        c = calibrate_residuals(runs, model.joint_names, m, model.settings.standstill_velocity, rest_weight,
+                                cap=model.static_friction_level())
+        held_alarms = sum(len(segments(c.flags(o.result.r, o.result.rest_weight).any(axis=1))) for o in held)
         flagged = total = 0
         for o in pushes:
-            f = c.flags(o.result.r, o.result.qd_filtered)
+            f = c.flags(o.result.r, o.result.rest_weight)
             ev = [{"start": float(o.result.time[a]), "end": float(o.result.time[b - 1])}
                   for a, b in segments(f.any(axis=1))]
             matched, _ = match_bursts(refs[o.name], ev, bursts.late)
@@ -335,7 +348,7 @@ def plot_peaks(path: Path, cal: Calibration, observed: list[Observed]) -> None:
     for j, ax in enumerate(axes[0]):
         for k, o in enumerate(observed):
             a = np.abs(o.result.r[:, j])
-            w = standstill_weight(o.result.qd_filtered[:, j], cal.standstill_velocity)
+            w = o.result.rest_weight[:, j]
             mv = w < cal.rest_weight
             if mv.any():
                 ax.plot(k, a[mv].max(), "o", color="C0", ms=4)

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from cobot_observer_core import ArmModel, load_model, run_offline
 from cobot_observer_core.filters import delay_offline, foh_coefficients
-from cobot_observer_core.friction import direction_weight
+from cobot_observer_core.friction import branch_weights
 
 from .recording import Recording
 
@@ -104,7 +104,7 @@ class Signals:
     t: np.ndarray
     q_raw: np.ndarray
     qd_raw: np.ndarray
-    w: np.ndarray                  # weight of the + branch per sample (the model's blend at qd = 0)
+    w: np.ndarray                  # (2, N, n) weights of the + and - branch (friction.branch_weights)
     q: np.ndarray                  # filtered (selection, plots)
     qd: np.ndarray
     qdd: np.ndarray
@@ -165,7 +165,7 @@ def signals(model: ArmModel, rec: Recording, s: Settings) -> Signals:
     qddf = np.gradient(qdf, t, axis=0)
     jerk = np.gradient(zero_phase_lowpass(t, qddf, tl), t, axis=0)
     edge = (t < t[0] + settle) | (t > t[-1] - settle)
-    w = direction_weight(qd, model.settings.zero_velocity_band)
+    w = np.stack(branch_weights(qd, model.settings.zero_velocity_band))   # (2, N, n): w_pos, w_neg
     return Signals(rec.path, t, q, qd, w, qf, qdf, qddf, jerk, y, edge, filt)
 
 

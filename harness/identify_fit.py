@@ -40,7 +40,7 @@ class BranchRegressor:
         self._raw = []
         lin = []
         for p in self.parts:
-            w = p.sig.w[:, p.j] if self.sign > 0 else 1.0 - p.sig.w[:, p.j]
+            w = p.sig.w[0 if self.sign > 0 else 1][:, p.j]
             q, qd = p.sig.q_raw[:, p.j], p.sig.qd_raw[:, p.j]
             self._raw.append((w, qd * qd))
             cols = w[:, None] * np.column_stack([qd, np.ones_like(qd), np.sin(q), np.cos(q),

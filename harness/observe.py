@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cobot_observer_core import ArmModel, load_model, run_offline
+from cobot_observer_core import ArmModel, load_model
 from cobot_observer_core.observer import ObserverResult
 
 from .outputs import staged_output, write_json
-from .recording import read_recording, warn, write_csv
+from .recording import observe_recording, read_recording, warn, write_csv
 
 
 def collision_events(t: np.ndarray, flags: np.ndarray, r: np.ndarray, joint_names: list[str]) -> list[dict]:
@@ -64,9 +64,10 @@ def observe(urdf, params, recording, out_dir, plot: bool = True) -> dict:
     model = load_model(urdf, params)
     rec = read_recording(recording, model.n)
     warn(rec.warnings)
-    res = run_offline(model, rec.time, rec.q, rec.qd, rec.tau)
+    res = observe_recording(model, rec)
     summary = summarize(model, res)
     summary["recording"] = str(recording)
+    summary["command_inputs"] = rec.command is not None     # q_d/qd_d decide where joints rest
     with staged_output(out_dir) as stage:
         write_csv(stage / "residual.csv", residual_columns(res, model.n))
         write_json(stage / "summary.json", summary)

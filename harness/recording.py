@@ -1,4 +1,6 @@
-"""Recording CSV: ``time,q[1..n],qd[1..n],tau[1..n]`` (SI units), extra columns ignored.
+"""Recording CSV: ``time,q[1..n],qd[1..n],tau[1..n]`` (SI units), optional ``q_d[1..n],qd_d[1..n]``
+(the controller's commanded position and velocity: they tell the observer where a joint is
+at rest), other extra columns ignored.
 
 Reading validates everything a tool relies on and raises :class:`RecordingError`
 with one message naming the problem: missing file, empty file, missing columns,
@@ -39,6 +41,23 @@ class Recording:
 
     def __len__(self) -> int:
         return len(self.time)
+
+    @property
+    def command(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(q_d, qd_d), each (N, n), when the recording has every q_d[i] and qd_d[i] column."""
+        n = self.n
+        names = [f"{k}[{i}]" for k in ("q_d", "qd_d") for i in range(1, n + 1)]
+        have = [c in self.extra for c in names]
+        if not any(have):
+            return None
+        if not all(have):
+            missing = [c for c, h in zip(names, have) if not h]
+            raise RecordingError(f"recording {self.path}: has command columns but not {', '.join(missing)} "
+                                 f"(q_d[1..{n}] and qd_d[1..{n}] go together)")
+        block = np.column_stack([self.extra[c] for c in names])
+        if not np.all(np.isfinite(block)):
+            raise RecordingError(f"recording {self.path}: q_d/qd_d columns have NaN/Inf values")
+        return block[:, :n], block[:, n:]
 
     def slice(self, mask) -> "Recording":
         return Recording(self.path, self.time[mask], self.q[mask], self.qd[mask], self.tau[mask],
@@ -137,8 +156,17 @@ def read_recording(path: str | Path, n_joints: int | None = None) -> Recording:
     q, qd, tau = block[:, 1:n + 1], block[:, n + 1:2 * n + 1], block[:, 2 * n + 1:]
     extra = {h: data[:, i] for h, i in col.items() if h not in names}
     rec = Recording(str(path), t, q, qd, tau, extra)
+    rec.command                                # complete and finite, or one clear error now
     rec.warnings = plausibility_warnings(rec)
     return rec
+
+
+def observe_recording(model, rec: Recording):
+    """The offline observer over a recording, with its command columns when it has them."""
+    from cobot_observer_core import run_offline
+    cmd = rec.command
+    return run_offline(model, rec.time, rec.q, rec.qd, rec.tau,
+                       **({} if cmd is None else {"q_d": cmd[0], "qd_d": cmd[1]}))
 
 
 def plausibility_warnings(rec: Recording) -> list[str]:
@@ -167,9 +195,10 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
 
 
-def recording_columns(t, q, qd, tau) -> dict[str, np.ndarray]:
+def recording_columns(t, q, qd, tau, q_d=None, qd_d=None) -> dict[str, np.ndarray]:
     cols = {"time": t}
-    for k, x in (("q", q), ("qd", qd), ("tau", tau)):
+    more = () if q_d is None else (("q_d", q_d), ("qd_d", qd_d))
+    for k, x in (("q", q), ("qd", qd), ("tau", tau)) + more:
         for i in range(x.shape[1]):
             cols[f"{k}[{i + 1}]"] = x[:, i]
     return cols

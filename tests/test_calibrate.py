@@ -15,7 +15,7 @@ from cobot_observer.calibrate import (
     torque_bursts,
 )
 from cobot_observer.cli import main
-from cobot_observer.recording import Recording, read_recording, recording_columns, write_csv
+from cobot_observer.recording import observe_recording, Recording, read_recording, recording_columns, write_csv
 from cobot_observer_core import ModelError, load_model, run_offline
 from cobot_observer_core.observer import MomentumObserver
 from conftest import REPO, shared
@@ -42,8 +42,10 @@ def _motion(t, phases, amp=(0.8, 1.0), t_move=(1.0, 5.0)):
     return q, qd, qdd
 
 
-def make_recording(path, model, seed, stick=1.0, friction_scale=1.15, ext=None, rate=500.0, T=6.0):
-    """tau = M qdd + C qd + G + tau_f,true (+ -tau_ext) + noise; at rest the friction sticks at stick*fs."""
+def make_recording(path, model, seed, stick=1.0, friction_scale=1.15, ext=None, rate=500.0, T=6.0,
+                   command=True):
+    """tau = M qdd + C qd + G + tau_f,true (+ -tau_ext) + noise; at rest the friction sticks at stick*fs.
+    ``command``: write the commanded motion (q_d, qd_d = the motion, a perfect servo) too."""
     rng = np.random.default_rng(seed)
     t = np.arange(int(T * rate) + 1) / rate
     q, qd, qdd = _motion(t, rng.uniform(0, 2 * np.pi, 2))
@@ -56,7 +58,7 @@ def make_recording(path, model, seed, stick=1.0, friction_scale=1.15, ext=None, 
     if ext is not None:
         tau -= ext(t)
     tau += 0.02 * rng.standard_normal(tau.shape)
-    write_csv(path, recording_columns(t, q, qd, tau))
+    write_csv(path, recording_columns(t, q, qd, tau, *((q, qd) if command else ())))
     return path
 
 
@@ -79,23 +81,29 @@ def test_thresholds_follow_the_stated_formula():
     v_s = 0.05
     r = np.array([[1.0, -0.2], [-2.0, 0.1], [0.5, 3.0], [0.1, -0.3]])
     qdf = np.array([[0.2, 0.0], [-0.3, 0.0], [0.0, 0.01], [0.0125, 0.2]])   # w = 0,0 / 0,1 / 1,0.8 / 0.75,0
-    c = calibrate_residuals([(r, qdf)], ["a", "b"], margin=1.5, standstill_velocity=v_s)
+    w = standstill_weight(qdf, v_s)            # the observer's rest weight where the joints rest
+    c = calibrate_residuals([(r, w)], ["a", "b"], margin=1.5, standstill_velocity=v_s)
     # a: moving peak 2.0 -> 3.0; at rest |r| 0.5 (w 1) and 0.1 (w 0.75) stay below -> no widening
     # b: moving peak 0.3 -> 0.45; at rest 1.5*3.0 needs (4.5 - 0.45)/0.8, 1.5*0.2 needs nothing
     assert c.thresholds == pytest.approx([3.0, 0.45])
     assert c.standstill_margin == pytest.approx([0.0, (4.5 - 0.45) / 0.8], abs=1e-3)
     assert c.peak_moving == pytest.approx([2.0, 0.3]) and c.peak_rest == pytest.approx([0.5, 3.0])
-    assert not c.flags(r * 1.5 * (1 - 1e-6), qdf).any()      # the margin holds on every sample ...
-    assert c.flags(r * 1.5 * 1.01, qdf).any()                  # ... and is tight
+    assert not c.flags(r * 1.5 * (1 - 1e-6), w).any()        # the margin holds on every sample ...
+    assert c.flags(r * 1.5 * 1.01, w).any()                    # ... and is tight
+    # the widening never exceeds what the friction model explains at rest: the threshold covers
+    cc = calibrate_residuals([(r, w)], ["a", "b"], margin=1.5, standstill_velocity=v_s, cap=np.array([1.0, 2.0]))
+    assert cc.standstill_margin == pytest.approx([0.0, 2.0]) and cc.thresholds[1] == pytest.approx(4.5 - 1.6)
+    assert not cc.flags(r * 1.5 * (1 - 1e-6), w).any() and any("widening" in x for x in cc.warnings)
 
 
 def test_slow_creep_raises_the_threshold_instead_of_a_1_over_w_widening():
     v_s = 0.05
     r = np.array([[1.0], [1.3], [0.2]])
     qdf = np.array([[0.5], [0.049], [0.0]])     # the 1.3 sample creeps at w = 0.02
-    c = calibrate_residuals([(r, qdf)], ["a"], margin=1.0, standstill_velocity=v_s, rest_weight=0.5)
+    w = standstill_weight(qdf, v_s)
+    c = calibrate_residuals([(r, w)], ["a"], margin=1.0, standstill_velocity=v_s, rest_weight=0.5)
     assert c.thresholds == pytest.approx([1.3]) and c.standstill_margin == pytest.approx([0.0])
-    c0 = calibrate_residuals([(r, qdf)], ["a"], margin=1.0, standstill_velocity=v_s, rest_weight=1e-9)
+    c0 = calibrate_residuals([(r, w)], ["a"], margin=1.0, standstill_velocity=v_s, rest_weight=1e-9)
     assert c0.standstill_margin[0] == pytest.approx((1.3 - 1.0) / 0.02, rel=1e-2)   # what rest_weight avoids
 
 
@@ -146,9 +154,10 @@ def test_calibrate_writes_a_copy_quiet_on_held_out_and_flags_a_collision(arm, tm
     p = json.loads(out.read_text())
     th, ssm = p["observer"]["thresholds"], p["observer"]["standstill_margin"]
     # independently: margin x peak |r| over the moving samples of the calibration runs
-    res = [run_offline(model, x.time, x.q, x.qd, x.tau) for x in (read_recording(f, 2) for f in cal)]
+    recs = [read_recording(f, 2) for f in cal]
+    res = [run_offline(model, x.time, x.q, x.qd, x.tau, q_d=x.command[0], qd_d=x.command[1]) for x in recs]
     for j, name in enumerate(model.joint_names):
-        w = np.concatenate([standstill_weight(x.qd_filtered[:, j], 0.05) for x in res])
+        w = np.concatenate([x.rest_weight[:, j] for x in res])
         a = np.concatenate([np.abs(x.r[:, j]) for x in res])
         assert th[name] == pytest.approx(math.ceil(1.2 * a[w < 0.5].max() * 1000) / 1000)
         # at rest r -> K * (stuck friction): the widening covers it, the moving threshold alone does not
@@ -164,9 +173,29 @@ def test_calibrate_writes_a_copy_quiet_on_held_out_and_flags_a_collision(arm, tm
     m2 = load_model(urdf, out)
     for f, collided in ((hit, True), (held, False)):
         x = read_recording(f, 2)
-        r = run_offline(m2, x.time, x.q, x.qd, x.tau)
+        r = observe_recording(m2, x)                      # with the recorded command
         assert r.collision_any[(x.time > 2.0) & (x.time < 2.6)].any() == collided
-        assert not r.collision_any[(x.time < 1.9) | (x.time > 3.0)].any()
+        assert not r.collision_any[x.time < 1.9].any()
+        # no threshold crossing outside the contact (the latched flag itself may stay raised after
+        # it: it drops only hold_time after |r| falls below the contact level, flags.py)
+        crossing = (np.abs(r.r) > r.threshold).any(axis=1)
+        assert not crossing[(x.time < 1.9) | (x.time > 3.0)].any()
+
+
+def test_calibrate_without_command_columns_gets_no_widening_for_the_dwell(arm, tmp_path):
+    """Without q_d/qd_d a joint is widened only after standstill_dwell at rest (flags.py). These
+    recordings stick at rest right when the motion stops, so the moving threshold must cover
+    the stuck friction: the calibration says so and stays quiet, at the price of sensitivity."""
+    urdf, params, model = arm
+    cal = [make_recording(tmp_path / f"free{s}.csv", model, s, command=False) for s in (1, 2)]
+    with_cmd = [make_recording(tmp_path / f"cmd{s}.csv", model, s) for s in (1, 2)]
+    outs = []
+    for files, name in ((cal, "nocmd.json"), (with_cmd, "cmd.json")):
+        assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, files),
+                     "--out", str(tmp_path / name)]) == 0
+        outs.append(json.loads((tmp_path / name).read_text())["observer"])
+    for j, name in enumerate(model.joint_names):
+        assert outs[0]["thresholds"][name] > 0.95 * FS[j] > outs[1]["thresholds"][name]
 
 
 def test_refuses_to_overwrite_inputs_and_writes_nothing_on_bad_input(arm, tmp_path, capsys):

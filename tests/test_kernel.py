@@ -6,13 +6,14 @@ true vs false: every output, faults, repeated samples, rollback, tunable changes
 """
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
 import pytest
 from cobot_observer import build as build_mod
 from cobot_observer.build import build_fmu, compile_kernel, model_files
-from cobot_observer_core import MomentumObserver, load_model
+from cobot_observer_core import MomentumObserver, load_model, run_offline
 from cobot_observer_core import kernel
 from cobot_observer_core.params import params_from_dict
 from arms import EVERY_EFFECT
@@ -97,6 +98,11 @@ def test_compiled_step_without_compensation_and_at_rest(lib, ur10e_urdf):
     np.testing.assert_allclose(np.array([x[0] for x in got]), np.array([x[0] for x in ref]), rtol=0, atol=1e-10)
 
 
+def _state(cs, m) -> str:
+    """The kernel's state in the observer's format, as text (NaN forces compare equal)."""
+    return json.dumps(cs.to_observer(MomentumObserver(m)).get_state())
+
+
 def test_compiled_step_refuses_bad_input_and_repeated_time_without_changing_state(lib, ur10e_urdf):
     m = _model(ur10e_urdf)
     n = m.n
@@ -104,13 +110,53 @@ def test_compiled_step_refuses_bad_input_and_repeated_time_without_changing_stat
     cs = kernel.CompiledStep(lib, MomentumObserver(m), input_limit=limit)
     cs.io.inputs[:] = 0.1
     assert cs.step(0.0) == kernel.OK and cs.step(0.001) == kernel.OK
-    before = cs.to_observer(MomentumObserver(m)).get_state()
+    before = _state(cs, m)
     for bad in (np.nan, np.inf, 101.0):
         cs.io.inputs[3] = bad
         assert cs.step(0.002) == kernel.FAULT
     cs.io.inputs[3] = 0.1
-    assert cs.step(0.001) == kernel.SKIP and cs.step(0.0005) == kernel.SKIP
-    assert cs.to_observer(MomentumObserver(m)).get_state() == before
+    assert cs.step(0.001) == kernel.SKIP                 # an exact repeat of the last sample
+    assert _state(cs, m) == before
+    cs.io.inputs[4] = 0.2
+    assert cs.step(0.001) == kernel.TIME_FAULT           # same time, other inputs
+    assert _state(cs, m) == before
+    assert cs.step(0.0005) == kernel.TIME_FAULT          # time went backwards: restart pending
+    after = json.loads(_state(cs, m))
+    assert after["restart_after"] == 0.0005 and json.dumps(dict(after, restart_after=None)) == before
+    assert cs.step(0.0004) == kernel.TIME_FAULT          # still not after the faulty sample
+    assert cs.step(0.0006) == kernel.OK                  # later than it: a fresh start
+    assert cs.t_prev == 0.0006 and not np.any(cs.to_observer(MomentumObserver(m)).r_prime)
+
+
+def test_time_faults_streaming_offline_and_compiled_agree(lib, ur10e_urdf):
+    """Clock restart and repeated times: the numpy step, the offline path and the kernel give
+    the same residual, flags and fault rows, and no sample after the fault is dropped silently."""
+    m = _model(ur10e_urdf)
+    n = m.n
+    rng = np.random.default_rng(3)
+    t = np.concatenate([np.arange(0, 0.3, 0.001), np.arange(0.0, 0.3, 0.001)])   # master restarts
+    t = np.insert(t, 100, t[99])                          # a repeated time, other inputs
+    N = len(t)
+    phase = np.arange(N)[:, None] * 0.001 + np.arange(n)
+    q, qd = 0.3 + 0.1 * np.sin(phase), 0.1 * np.cos(phase)       # slow: inertial torques ~0
+    tau = np.array([m.dynamics.gravity(x) for x in q]) + m.friction_torque(q, qd)
+    tau += 20.0 * (np.arange(N)[:, None] > 350) + 0.05 * rng.standard_normal((N, n))
+    off = run_offline(m, t, q, qd, tau)
+    ref, ker = MomentumObserver(m), kernel.CompiledStep(lib, MomentumObserver(m))
+    for k in range(N):
+        ref.step(t[k], q[k], qd[k], tau[k])
+        ker.io.inputs[:] = np.concatenate([q[k], qd[k], tau[k]])
+        st = ker.step(t[k])
+        assert (st == kernel.TIME_FAULT) == ref.fault == bool(off.fault[k]), k
+        if not ref.fault:
+            np.testing.assert_allclose(ker.r, ref.r, atol=1e-10)
+            np.testing.assert_allclose(off.r[k], ref.r, atol=1e-10)
+            assert np.array_equal(off.collision[k], ref.collision)
+        else:
+            assert off.collision[k].all() and ref.collision.all()
+    assert list(np.flatnonzero(off.fault)) == [100, 301]
+    assert not off.collision[302:340].any()               # restarted cleanly, no contact yet
+    assert off.collision[500:].all()                      # the 20 N·m step after the restart is seen
 
 
 def test_unsupported_models_and_foreign_libraries_are_refused(lib, ur10e_urdf, tmp_path):
@@ -152,7 +198,7 @@ def _fmu_run(fmu, compiled: bool, t, q, qd, tau, bad: dict, repeat: set, rollbac
         if k == retune_at:
             inst.fmu.setReal(inst.vrs("threshold"), [2.0] * n)
         inst.fmu.setReal(ivr, x.tolist())
-        tk = t[k - 1] if k in repeat else t[k]           # a repeated time stamp: outputs held
+        tk = t[k - 1] if k in repeat else t[k]           # a time stamp repeated with new inputs
         inst.fmu.doStep(currentCommunicationPoint=tk, communicationStepSize=DT)
         rows.append(inst.fmu.getReal(rvr) + [float(b) for b in inst.fmu.getBoolean(bvr)]
                     + [float(v) for v in inst.fmu.getInteger(lvr)])
@@ -184,7 +230,9 @@ def test_fmu_compiled_and_numpy_steps_give_the_same_outputs(tmp_path):
     np.testing.assert_allclose(A[:, :nr], B[:, :nr], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(A[:, nr:], B[:, nr:])              # every flag and the contact link
     fault = A[:, nr + 2 * n + 2].astype(bool)
-    assert sorted(np.flatnonzero(fault)) == [100, 101, 250]
+    # 180: the previous sample's time with other inputs is a fault; 181 (t[180], later than the
+    # last processed t[179]) is a normal sample again
+    assert sorted(np.flatnonzero(fault)) == [100, 101, 180, 250]
     assert A[:, nr + 2 * n].astype(bool).sum() > 20                  # collisions were flagged
     assert "input q[1] = nan" in log_a and "input q[1] = nan" in log_b
 

@@ -70,11 +70,13 @@ def outcome(model, t, q, qd, tau, fault_windows=()) -> dict:
     res = run_offline(model, t, q, qd, tau)
     assert np.all(np.isfinite(res.r))
     contact = window(t, *CONTACT)
-    # the residual settles within 5/K_r after the contact ends (not a false alarm)
+    # the residual settles within 5/K_r after the contact ends (not a false alarm). False alarms
+    # count threshold crossings, not the latched flag, which holds a raised flag for hold_time
+    # (flags.py; tested in tests/test_detection_safety.py)
     outside = ~window(t, CONTACT[0], CONTACT[1] + 0.2)
-    flagged = res.collision_any
-    onset = np.flatnonzero(flagged & contact)
-    return {"res": res, "false_alarm_samples": int(np.count_nonzero(flagged & outside)),
+    crossing = (np.abs(res.r) > res.threshold).any(axis=1)
+    onset = np.flatnonzero(res.collision_any & contact)
+    return {"res": res, "false_alarm_samples": int(np.count_nonzero(crossing & outside)),
             "detected": bool(onset.size), "delay": float(t[onset[0]] - CONTACT[0]) if onset.size else None,
             "max_r_outside": float(np.abs(res.r[outside]).max()),
             "max_r_in_fault": max((float(np.abs(res.r[window(t, a, b)]).max()) for a, b in fault_windows),

@@ -6,6 +6,7 @@ C^T qd (the paper's inertia compensation, eq. 21 gives one way to compute it).
 """
 from __future__ import annotations
 
+import copy
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from itertools import repeat
@@ -110,6 +111,13 @@ class RigidBodyModel:
         M = pin.crba(self.model, self.data, np.linspace(0.3, 1.1, self.n))
         self.crba_symmetric = bool(self.n == 1 or np.any(np.tril(M, -1)))
         self.gravity_vector = np.array(self.model.gravity.linear)
+
+    def instance(self) -> "RigidBodyModel":
+        """The same model with its own pinocchio ``data``: one per observer, so that two
+        observers of one arm can step in two threads (pinocchio writes its results into data)."""
+        c = copy.copy(self)
+        c.data = self.model.createData()
+        return c
 
     # -- single sample ---------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:

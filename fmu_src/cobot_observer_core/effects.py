@@ -146,7 +146,7 @@ def eval_branch(b: Branch, q, qd):
 
 @dataclass(frozen=True)
 class FrictionEffect(Effect):
-    """A friction law evaluated per velocity branch and blended at qd = 0.
+    """A friction law evaluated per velocity branch, faded out towards qd = 0 (friction.branch_weights).
 
     ``law(s, **branch_params) -> Branch`` gives the basis coefficients of the
     branch of sign s (+1 for qd > 0, -1 for qd < 0).
@@ -159,11 +159,11 @@ class FrictionEffect(Effect):
 
     def torque(self, q, qd, values: Mapping[str, float],
                band: float = fr.DEFAULT_ZERO_VELOCITY_BAND):
-        """Friction torque [N*m] of this effect (continuous across qd = 0)."""
-        w = fr.direction_weight(qd, band)
+        """Friction torque [N*m] of this effect (continuous across qd = 0, zero at rest)."""
+        wp, wn = fr.branch_weights(qd, band)
         pos = eval_branch(self.branch(values, +1), q, qd)
         neg = eval_branch(self.branch(values, -1), q, qd)
-        return w * pos + (1.0 - w) * neg
+        return wp * pos + wn * neg
 
     def regressor(self, ctx: RegressorContext, j: int, values: Mapping[str, float]):
         """Columns d(tau_f)/d(p) for each linear parameter p (nonlinear ones held)."""

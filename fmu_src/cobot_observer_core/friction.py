@@ -2,8 +2,11 @@
 
 All functions are elementwise over numpy arrays. Direction-dependent models
 (the paper's Table 1 has one coefficient set per velocity sign) are evaluated
-per branch and blended across zero velocity by :func:`direction_weight`, so
-the torque is continuous in ``qd`` and does not chatter on encoder noise.
+per branch and faded in across zero velocity by :func:`branch_weights`, so
+the torque is continuous in ``qd``, does not chatter on encoder noise, and is
+zero at rest: at qd = 0 the friction of a joint is whatever holds it (anywhere
+within its static level), so nothing is claimed there, neither a Coulomb mean
+nor a position ripple.
 """
 from __future__ import annotations
 
@@ -26,6 +29,20 @@ def direction_weight(qd, band: float = DEFAULT_ZERO_VELOCITY_BAND):
     if band <= 0.0:
         return 0.5 * (1.0 + np.sign(qd))
     return np.clip(0.5 + qd / (2.0 * band), 0.0, 1.0)
+
+
+def branch_weights(qd, band: float = DEFAULT_ZERO_VELOCITY_BAND):
+    """Weights (w_pos, w_neg) of the two velocity branches: tau = w_pos*tau_pos + w_neg*tau_neg.
+
+    w_pos = max(sigma, 0), w_neg = max(-sigma, 0) with the smooth sign
+    sigma = clip(qd/band, -1, 1). Outside |qd| < band the model is exactly the
+    branch of that direction (identification there is unaffected); inside, each
+    branch fades linearly to 0 at qd = 0, where a resting joint's friction is
+    unknown within its static level (the observer widens its thresholds there
+    instead). band = 0 gives the textbook sign function with tau(0) = 0.
+    """
+    s = smooth_sign(qd, band)
+    return np.maximum(s, 0.0), np.maximum(-s, 0.0)
 
 
 def smooth_sign(qd, band: float = DEFAULT_ZERO_VELOCITY_BAND):
@@ -64,5 +81,7 @@ def stribeck_fourier_eq17(q, qd, a, b, c, d, e, f, g, h):
 
 
 def coulomb_viscous(qd, fc, fv, band: float = DEFAULT_ZERO_VELOCITY_BAND):
-    """The Lee & Song baseline: tau_f = fc sgn(qd) + fv qd, with the smooth sign."""
-    return fc * smooth_sign(qd, band) + fv * qd
+    """The Lee & Song baseline: tau_f = fc sgn(qd) + fv qd, faded out at rest like every law
+    here (branch_weights: (fc + fv |qd|) sigma; equal to it outside the zero-velocity band)."""
+    s = smooth_sign(qd, band)
+    return fc * s + fv * np.asarray(qd, dtype=float) * np.abs(s)

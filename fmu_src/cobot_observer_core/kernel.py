@@ -25,7 +25,7 @@ from .observer import MomentumObserver
 
 SOURCE = Path(__file__).with_name("observer_kernel.c")
 LIBRARY_NAME = "observer_kernel.so"
-ABI = 1
+ABI = 2
 #: flags the library must be compiled with: no FMA contraction or fast-math, numpy's roundings
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math"]
 
@@ -37,7 +37,7 @@ def platform_tag() -> str:
 
 def library_path(resources: str | Path) -> Path:
     return Path(resources) / "kernel" / platform_tag() / LIBRARY_NAME
-OK, FAULT, SKIP = 0, 1, 2
+OK, FAULT, SKIP, TIME_FAULT, RESTART = 0, 1, 2, 3, 4
 
 _d, _i32, _i64, _p = ctypes.c_double, ctypes.c_int32, ctypes.c_int64, ctypes.c_void_p
 
@@ -47,16 +47,19 @@ class _Cobs(ctypes.Structure):
 
     _fields_ = (
         [(k, _i32) for k in ("abi", "n", "n_exp", "compensate", "friction_on_raw", "measurement",
-                             "widen", "has_force")]
-        + [(k, _d) for k in ("band", "filter_tau", "standstill_velocity")]
+                             "widen", "has_force", "has_command", "acknowledge")]
+        + [(k, _d) for k in ("band", "filter_tau", "standstill_velocity", "position_tolerance", "dwell",
+                             "hold_time")]
         + [(k, _p) for k in ("L2", "neg_d", "offset", "scale", "rotor", "K_r", "K", "th", "cth", "ssm",
-                             "in_limit", "inp", "out_r", "out_tau_f", "out_F", "out_col", "out_col_any",
+                             "in_limit", "inp", "cmd", "out_r", "out_tau_f", "out_F", "out_col", "out_col_any",
                              "out_con", "out_con_any", "out_fault", "out_link", "pin_g", "pin_M", "pin_C",
                              "qfd", "u", "phi", "net")]
-        + [("has_prev", _i32), ("filter_started", _i32), ("contact_link", _i64)]
-        + [(k, _d) for k in ("t_prev", "t_cur", "h", "filter_h", "filter_e", "filter_g", "obs_h")]
+        + [("has_prev", _i32), ("filter_started", _i32), ("restart_pending", _i32), ("contact_link", _i64)]
+        + [(k, _d) for k in ("t_prev", "t_cur", "h", "filter_h", "filter_e", "filter_g", "obs_h",
+                             "restart_after")]
         + [(k, _p) for k in ("y", "u_prev", "p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered",
-                             "qd_filtered", "e", "g", "A", "B", "collision", "contact", "force")]
+                             "qd_filtered", "e", "g", "A", "B", "collision", "contact", "force", "in_prev",
+                             "resting", "held", "anchor", "rest_since", "last_above", "widen_now")]
     )
 
 
@@ -83,7 +86,7 @@ def unsupported(observer: MomentumObserver) -> str | None:
     """Why this observer cannot run compiled (None: it can)."""
     if observer._delay is not None:
         return "time_delay effects (delay line) run on the numpy path only"
-    d = observer.model.dynamics.data
+    d = observer.dynamics.data
     n = observer.n
     for name in ("M", "C"):
         a = getattr(d, name)
@@ -96,13 +99,14 @@ class KernelIO:
     """Where the kernel reads its inputs and writes its outputs (FMU variable arrays, or its own)."""
 
     def __init__(self, n: int, inputs=None, r=None, tau_f=None, F=None, collision=None,
-                 collision_any=None, contact=None, contact_any=None, fault=None, link=None):
+                 collision_any=None, contact=None, contact_any=None, fault=None, link=None, command=None):
         def arr(x, size, dtype):
             a = np.zeros(size, dtype=dtype) if x is None else x
             if a.dtype != dtype or a.shape != (size,) or not a.flags.c_contiguous:
                 raise ValueError(f"kernel I/O array must be contiguous {dtype} of {size}")
             return a
         self.inputs = arr(inputs, 3 * n, np.float64)
+        self.command = arr(command, 2 * n, np.float64)     # q_d, qd_d
         self.r, self.tau_f, self.F = arr(r, n, np.float64), arr(tau_f, n, np.float64), arr(F, 3, np.float64)
         self.collision, self.contact = arr(collision, n, np.bool_), arr(contact, n, np.bool_)
         self.collision_any, self.contact_any = arr(collision_any, 1, np.bool_), arr(contact_any, 1, np.bool_)
@@ -138,7 +142,7 @@ class CompiledStep:
         s.has_force = int(observer.force_estimator is not None)
         s.measurement = int(observer._measurement)
         s.friction_on_raw = int(observer.friction_on_raw)
-        s.band = m.settings.zero_velocity_band
+        s.band = observer.band
         s.standstill_velocity = observer.standstill_velocity
         bind("L2", np.ascontiguousarray(cf._L2, dtype=f64))
         bind("neg_d", np.ascontiguousarray(cf._neg_d if K else np.zeros(1), dtype=f64))
@@ -149,13 +153,13 @@ class CompiledStep:
             bind(f, np.zeros(n))
         bind("in_limit", np.full(3 * n, np.finfo(float).max) if input_limit is None
              else np.ascontiguousarray(input_limit, dtype=f64).reshape(3 * n))
-        for f, a in (("inp", io.inputs), ("out_r", io.r), ("out_tau_f", io.tau_f), ("out_F", io.F),
+        for f, a in (("inp", io.inputs), ("cmd", io.command), ("out_r", io.r), ("out_tau_f", io.tau_f), ("out_F", io.F),
                      ("out_col", io.collision), ("out_col_any", io.collision_any),
                      ("out_con", io.contact), ("out_con_any", io.contact_any), ("out_fault", io.fault),
                      ("out_link", io.link)):
             bind(f, a)
-        d = m.dynamics.data
-        self._pm, self._pd = m.dynamics.model, d
+        d = observer.dynamics.data                     # the observer's own pinocchio data
+        self._pm, self._pd = observer.dynamics.model, d
         # pinocchio's data views: the algorithms write g, M, C in place; the kernel reads them there
         self._g, self._M, self._C = bind("pin_g", d.g), bind("pin_M", d.M), bind("pin_C", d.C)
         qfd = bind("qfd", np.zeros(2 * n))
@@ -168,9 +172,12 @@ class CompiledStep:
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered",
                   "e", "g", "A", "B"):
             bind(f, np.zeros(n))
-        for f in ("collision", "contact"):
+        for f in ("collision", "contact", "resting", "held"):
             bind(f, np.zeros(n, dtype=bool))
         bind("force", np.zeros(3))
+        bind("in_prev", np.zeros(3 * n))
+        for f in ("anchor", "rest_since", "last_above", "widen_now"):
+            bind(f, np.zeros(n))
         self.r = self._arrays["r"]
         self._addr = ctypes.addressof(s)
         self._pre, self._post, self._outputs = lib.cobs_pre, lib.cobs_post, lib.cobs_outputs
@@ -188,26 +195,40 @@ class CompiledStep:
         if s.filter_tau != o.filter.tau:
             s.filter_h = 0.0
         a["K_r"][:], a["K"][:] = o.K_r, o.K
-        a["th"][:], a["cth"][:], a["ssm"][:] = o.thresholds, o.contact_thresholds, o.standstill_margin
+        a["th"][:], a["cth"][:], a["ssm"][:] = o.thresholds, o.contact_thresholds, o._margin
         s.compensate = int(o.compensate)
         s.widen = int(o._widen)
+        s.position_tolerance, s.dwell, s.hold_time = o.position_tolerance, o.dwell, o.hold_time
         s.filter_tau = o.filter.tau
 
-    def step(self, t: float) -> int:
-        """Process the sample in ``io.inputs`` taken at ``t``: OK, FAULT (absurd input, nothing
-        changed) or SKIP (t not after the last sample, nothing changed)."""
+    def step(self, t: float, command: bool = False, acknowledge: bool = False) -> int:
+        """Process the sample in ``io.inputs`` taken at ``t`` (``command``: read q_d, qd_d from
+        ``io.command``): OK, FAULT (absurd input), SKIP (a repeat of the last sample) or
+        TIME_FAULT (time not advancing); nothing changes on the last three."""
+        s = self._s
+        s.has_command, s.acknowledge = command, acknowledge
         status = self._pre(self._addr, t)
+        if status == RESTART:                  # time went backwards before: start afresh here
+            self.observer.reset()
+            self.from_observer()
+            status = self._pre(self._addr, t)
         if status:
             return status
         m, d, qf = self._pm, self._pd, self._qf
         self._grav(m, d, qf)
         self._crba(m, d, qf)
         self._cor(m, d, qf, self._qdf)
-        if self._post(self._addr) and self._fe is not None:
+        link = self._post(self._addr)
+        if link and self._fe is not None:
             force = self._arrays["force"]
-            force[:] = self._fe.estimate(qf, self.r)
+            force[:] = self._fe.estimate(qf, self.r / self.observer.K, int(link))
             self.io.F[:] = force
         return OK
+
+    @property
+    def t_prev(self) -> float | None:
+        """Time of the last processed sample (None before the first)."""
+        return self._s.t_prev if self._s.has_prev else None
 
     def write_outputs(self) -> None:
         """The current state's outputs into ``io`` (after a fault, or a repeated sample)."""
@@ -223,6 +244,12 @@ class CompiledStep:
             setattr(obs, f, a[f].copy())
         obs.collision, obs.contact = a["collision"].copy(), a["contact"].copy()
         obs.contact_link = int(s.contact_link)
+        fs = obs.flag_state
+        fs.resting, fs.held = a["resting"].copy(), a["held"].copy()
+        fs.anchor, fs.rest_since = a["anchor"].copy(), a["rest_since"].copy()
+        fs.last_above, fs.widen = a["last_above"].copy(), a["widen_now"].copy()
+        obs._last_inputs = a["in_prev"].copy() if s.has_prev else None
+        obs._restart_after = s.restart_after if s.restart_pending else None
         obs._h = s.obs_h if s.obs_h > 0 else None
         obs._e, obs._g, obs._A, obs._B = (a[f].copy() for f in ("e", "g", "A", "B"))
         flt = obs.filter
@@ -241,6 +268,13 @@ class CompiledStep:
             a[f][:] = getattr(obs, f)
         a["collision"][:], a["contact"][:] = obs.collision, obs.contact
         s.contact_link = int(obs.contact_link)
+        fs = obs.flag_state
+        a["resting"][:], a["held"][:] = fs.resting, fs.held
+        a["anchor"][:], a["rest_since"][:] = fs.anchor, fs.rest_since
+        a["last_above"][:], a["widen_now"][:] = fs.last_above, fs.widen
+        a["in_prev"][:] = obs._last_inputs if obs._last_inputs is not None else 0.0
+        s.restart_pending = int(obs._restart_after is not None)
+        s.restart_after = obs._restart_after if obs._restart_after is not None else 0.0
         if obs._h is not None:
             s.obs_h = obs._h
             for f, v in (("e", obs._e), ("g", obs._g), ("A", obs._A), ("B", obs._B)):

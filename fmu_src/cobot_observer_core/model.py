@@ -6,6 +6,7 @@ joint in the parameter file replaces the URDF value.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,8 +22,9 @@ from .params import Params, load_params, per_joint
 class CompiledFriction:
     """All friction effects of an arm in basis form (effects.BASIS), evaluated at once.
 
-    tau_f = N + w (P - N) with P, N the positive/negative branches summed over
-    effects: a handful of array operations per sample whatever the effect count.
+    tau_f = w_pos P + w_neg N with P, N the positive/negative branches summed over
+    effects and w_pos, w_neg = max(+-clip(qd/band, -1, 1), 0) (friction.branch_weights):
+    a handful of array operations per sample whatever the effect count.
     """
 
     def __init__(self, friction_terms: list[list[tuple[fx.FrictionEffect, dict]]]):
@@ -73,17 +75,26 @@ class CompiledFriction:
         if self._neg_d is not None:
             np.exp(self._neg_d * (qd * qd), out=ph[:, 6:])
         both = (self._L2 * ph).sum(axis=1)           # (2, n): positive, negative branch
+        # branch weights max(+-sigma, 0), sigma = clip(qd/band, -1, 1) (friction.branch_weights)
         if band <= 0:
-            w = 0.5 * (1.0 + np.sign(qd))
+            sg = np.sign(qd)
         else:
-            w = qd * (0.5 / band)
-            w += 0.5
-            np.minimum(np.maximum(w, 0.0, out=w), 1.0, out=w)
+            sg = qd * (1.0 / band)
+            np.minimum(np.maximum(sg, -1.0, out=sg), 1.0, out=sg)
         pos, neg = both
-        pos -= neg
-        pos *= w
+        pos *= np.maximum(sg, 0.0)
+        sg *= -1.0
+        neg *= np.maximum(sg, 0.0)
         pos += neg
         return pos
+
+    def for_instance(self) -> "CompiledFriction":
+        """A copy with its own work buffers (coefficients shared): one per observer or plant,
+        so that two of them stepping in two threads do not write each other's buffers."""
+        c = copy.copy(self)
+        c._phi = self._phi.copy()
+        c._phi2 = self._phi2.copy()
+        return c
 
     def __call__(self, q, qd, band: float) -> np.ndarray:
         q = np.asarray(q, dtype=float)
@@ -101,8 +112,8 @@ class CompiledFriction:
         for k in range(self.exp_c.shape[1]):
             pos = pos + self.exp_c[0, k] * np.exp(-self.exp_d[0, k] * qd2)
             neg = neg + self.exp_c[1, k] * np.exp(-self.exp_d[1, k] * qd2)
-        w = fr.direction_weight(qd, band)
-        return neg + w * (pos - neg)
+        wp, wn = fr.branch_weights(qd, band)
+        return wp * pos + wn * neg
 
 
 @dataclass
@@ -117,6 +128,9 @@ class ObserverSettings:
     friction_velocity: str
     standstill_margin: np.ndarray     # [N*m] per joint, added to thresholds at rest
     standstill_velocity: float
+    standstill_position_tolerance: float = 1e-3
+    standstill_dwell: float = 0.5
+    hold_time: float = 0.5
     tcp_frame: str | None = None
     force_estimate: bool = True
 
@@ -170,17 +184,20 @@ class ArmModel:
         return out
 
     def static_friction_level(self) -> np.ndarray:
-        """Per joint, max over q of half the friction jump across zero velocity.
+        """Per joint, the largest friction the model has at zero velocity: max over q and
+        direction of |tau_f(q, +-0)| (the branch values at the edge of the zero-velocity band).
 
-        At rest the real friction can take any value within about +-this level
-        (stiction), whatever the model predicts there.
+        At rest the real friction takes whatever value holds the joint, anywhere up to this
+        level (more with stiction, which the model does not know), while the model claims 0
+        there: this is what it can explain of a resting joint's residual, and the most the
+        standstill widening may add.
         """
         band = max(self.settings.zero_velocity_band, 1e-6)
         qs = np.linspace(-np.pi, np.pi, 73)
         Q = np.tile(qs[:, None], (1, self.n))
         up = self.friction_torque(Q, np.full_like(Q, band), band)
         dn = self.friction_torque(Q, np.full_like(Q, -band), band)
-        return np.max(np.abs(up - dn), axis=0) / 2.0
+        return np.maximum(np.abs(up), np.abs(dn)).max(axis=0)
 
     def has_plant_only_effects(self) -> bool:
         return any(self.plant_only_friction)
@@ -270,6 +287,8 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         zero_velocity_band=float(obs["zero_velocity_band"]),
         friction_velocity=str(obs["friction_velocity"]),
         standstill_margin=np.zeros(len(names)), standstill_velocity=float(obs["standstill_velocity"]),
+        standstill_position_tolerance=float(obs["standstill_position_tolerance"]),
+        standstill_dwell=float(obs["standstill_dwell"]), hold_time=float(obs["hold_time"]),
         tcp_frame=obs["tcp_frame"], force_estimate=bool(obs["force_estimate"]))
     lim = [urdf_joints.get(nm) for nm in names]
     arm = ArmModel(

@@ -29,14 +29,13 @@ Signal chain per sample (the same functions serve the FMU and the offline path):
   4. p and C^T qd - G from the model on the filtered q, qd
   5. the update above; r = K r'; flags |r_i| > threshold_i + standstill widening
 
-Standstill: at rest the real friction can sit anywhere within about +-f_s
-(stiction) while the model predicts the blend of its two branches, so the
-residual of a resting joint may legitimately reach f_s. The thresholds are
-widened there by ``standstill_margin`` (default: the model's static friction
-level, half its jump across qd = 0), weighted 1 at |qd| = 0 and fading linearly
-to 0 at ``standstill_velocity``: a moving arm keeps its tight thresholds, a
-resting one is neither alarming on stiction nor blind (the widening is bounded
-by the friction model, not by the data).
+Flags (flags.py): |r_i| above threshold_i, widened at rest by the static friction
+the model can explain (only for a joint really at rest: commanded there, or resting
+for ``standstill_dwell`` without being pushed), latched while |r_i| stays above the
+un-widened contact threshold and for ``hold_time`` after; every collision flag and
+``fault`` are asserted for a sample whose time does not advance (a repeat of the last
+sample with the same inputs is only skipped). After time went backwards the observer
+restarts at the next sample that is later than the faulty one.
 """
 from __future__ import annotations
 
@@ -50,6 +49,7 @@ from scipy.signal import lfilter
 
 from .contact import ForceEstimator, contact_link_index
 from .errors import InputError
+from .flags import FlagSettings, FlagState, offline_flags, standstill_weight
 from .filters import (DelayLine, LowPass, delay_offline, foh_coefficients, lowpass_offline, same_step,
                       uniform_steps)
 from .model import ArmModel
@@ -68,43 +68,44 @@ class ObserverResult:
     qd_filtered: np.ndarray        # prefiltered velocity (drives the standstill widening)
     threshold: np.ndarray          # effective collision threshold per sample (N, n)
     contact_link: np.ndarray       # (N,) 1-based most distal joint in contact, 0 = none
-    force: np.ndarray | None       # (N, 3) F_hat at the TCP frame [N], None if disabled
-
-
-def standstill_weight(qd, standstill_velocity: float) -> np.ndarray:
-    """Weight of the standstill widening: 1 at rest, 0 above standstill_velocity, linear between.
-
-    The one implementation (streaming, offline and ``calibrate`` use it); a few in-place numpy
-    calls because it runs every observer step.
-    """
-    if standstill_velocity <= 0:
-        return np.zeros(np.shape(qd))
-    w = np.abs(qd)
-    w *= -1.0 / standstill_velocity
-    w += 1.0
-    return np.maximum(w, 0.0, out=w)
+    force: np.ndarray | None       # (N, 3) F_hat [N] (NaN where undefined), None if disabled
+    fault: np.ndarray | None = None   # (N,) bool: sample rejected (time not advancing)
+    widening: np.ndarray | None = None  # (N, n) standstill widening applied [N*m]
+    rest_weight: np.ndarray | None = None  # (N, n) widening weight 0..1 where at rest (flags.py)
 
 
 class MomentumObserver:
-    """Streaming observer: one call of :meth:`step` per sample."""
+    """Streaming observer: one call of :meth:`step` per sample.
+
+    It owns its pinocchio data and friction work buffers (``self.dynamics``,
+    ``self.friction``): two observers of one :class:`ArmModel` may step in two threads.
+    """
 
     def __init__(self, model: ArmModel):
         self.model = model
         self.n = model.n
         s = model.settings
+        self.dynamics = model.dynamics.instance()
+        self.friction = model.compiled().for_instance()
+        self.band = s.zero_velocity_band
         self.K_r = s.K_r.copy()
         self.K = s.K.copy()
         self.thresholds = s.thresholds.copy()
         self.contact_thresholds = s.contact_thresholds.copy()
         self.standstill_velocity = s.standstill_velocity
+        self.position_tolerance = s.standstill_position_tolerance
+        self.dwell = s.standstill_dwell
+        self.hold_time = s.hold_time
+        self.static_level = model.static_friction_level()
         self.standstill_margin = s.standstill_margin
-        self.force_estimator = (ForceEstimator(model.dynamics, s.tcp_frame) if s.force_estimate else None)
+        self.force_estimator = (ForceEstimator(self.dynamics, s.tcp_frame) if s.force_estimate else None)
         self._measurement = model.has_measurement_effects()
         self.compensate = s.friction_compensation
         self.friction_on_raw = s.friction_velocity == "raw"
         self.filter = LowPass(s.filter_tau, 3 * self.n)
         self._delay = DelayLine(np.tile(model.time_delay, 2)) if np.any(model.time_delay) else None
         self._u = np.zeros(3 * self.n)
+        self.flag_state = FlagState(self.n)
         self.reset()
 
     def set_filter_tau(self, tau: float) -> None:
@@ -127,6 +128,11 @@ class MomentumObserver:
         self.q_filtered = np.zeros(n)
         self.contact_link = 0
         self.force = np.zeros(3)
+        self.fault = False
+        self.fault_reason = ""
+        self.flag_state.reset()
+        self._last_inputs: np.ndarray | None = None
+        self._restart_after: float | None = None
         self._h = None
         self._e = self._g = None
 
@@ -134,18 +140,64 @@ class MomentumObserver:
     def _friction(self, q, qd):
         if not self.compensate:
             return np.zeros(np.shape(q))
-        return self.model.friction_torque(q, qd)
+        return self.friction(q, qd, self.band)
 
     def _correct_torque(self, tau):
         m = self.model
         return (tau - m.torque_offset) / m.torque_scale
 
+    def flag_settings(self) -> FlagSettings:
+        return FlagSettings(self.thresholds, self.contact_thresholds, self._margin, self.standstill_velocity,
+                            self.position_tolerance, self.dwell, self.hold_time)
+
+    # -- time checks (the FMU's numpy path and the compiled path share them) -------------
+    def time_check(self, t: float, inputs: np.ndarray) -> str:
+        """"" to process the sample of time t, "skip" for a repeat of the last sample with the
+        same inputs, else the fault's reason (time not advancing). After a backwards jump the
+        observer restarts at the next sample that is later than the faulty one."""
+        if self._restart_after is not None:
+            if t > self._restart_after:
+                self.reset()
+                return ""
+            why = f"time {t} s is not after the previous sample's {self._restart_after} s"
+            self._restart_after = t
+            return why
+        if self.t_prev is None or t > self.t_prev:
+            return ""
+        if t == self.t_prev and self._last_inputs is not None and np.array_equal(inputs, self._last_inputs):
+            return "skip"
+        if t < self.t_prev:
+            self._restart_after = t
+            return (f"time went backwards: {t} s after {self.t_prev} s (the observer restarts at "
+                    f"the next later sample)")
+        return f"repeated time {t} s with different inputs (sample dropped)"
+
+    def fail_safe(self, reason: str) -> None:
+        """Assert fault and every collision flag; the observer's state is held."""
+        self.fault, self.fault_reason = True, reason
+        self.collision = np.ones(self.n, dtype=bool)
+
     # -- streaming ---------------------------------------------------------------
-    def step(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Process the sample taken at time ``t``; returns r (n,)."""
+    def step(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+             q_d: np.ndarray | None = None, qd_d: np.ndarray | None = None,
+             acknowledge: bool = False) -> np.ndarray:
+        """Process the sample taken at time ``t``; returns r (n,).
+
+        ``q_d``, ``qd_d``: the commanded position and velocity (optional; they decide where the
+        standstill widening applies). ``acknowledge`` releases latched collision flags.
+        A sample whose time does not advance sets ``fault`` (see :meth:`time_check`).
+        """
         n = self.n
-        if self.t_prev is not None and not t > self.t_prev:
-            raise InputError(f"time must increase: got t={t} after t={self.t_prev}")
+        inputs = np.concatenate([q, qd, tau])
+        why = self.time_check(t, inputs)
+        if why == "skip":
+            return self.r
+        if why:
+            self.fail_safe(why)
+            return self.r
+        self.fault, self.fault_reason = False, ""
+        self._last_inputs = inputs
+        q_raw = q
         tau_c = self._correct_torque(tau) if self._measurement else tau
         if self._delay is not None:
             qqd = self._delay(t, np.concatenate([q, qd]))  # align motion with lagging torque
@@ -164,7 +216,7 @@ class MomentumObserver:
             qf, qdf = y[:n], y[n:2 * n]
             self.tau_f = self._friction(qf, qdf)
             net = y[2 * n:] - self.tau_f
-        p, b = self.model.dynamics.observer_terms(qf, qdf)
+        p, b = self.dynamics.observer_terms(qf, qdf)
         beta = net + b
         if self.t_prev is not None:
             if not same_step(h, self._h):  # r'_k = e r'_{k-1} + A (p_k - p_{k-1}) + B beta_{k-1} - g beta_k
@@ -182,12 +234,13 @@ class MomentumObserver:
         self.beta_prev = beta
         self.r = self.K * self.r_prime
         self.q_filtered = qf.copy()
-        self._flags(qdf)
+        command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
+        self._flags(t, qdf, q_raw, command, acknowledge)
         if self.force_estimator is not None:
             # F_hat is evaluated while a contact is flagged, 0 otherwise (it only means
             # something then, and it keeps the contact-free step cheap)
-            self.force = (self.force_estimator.estimate(qf, self.r) if self.contact_link
-                          else np.zeros(3))
+            self.force = (self.force_estimator.estimate(qf, self.r / self.K, self.contact_link)
+                          if self.contact_link else np.zeros(3))
         return self.r
 
     @property
@@ -197,23 +250,18 @@ class MomentumObserver:
     @standstill_margin.setter
     def standstill_margin(self, value) -> None:
         self._standstill_margin = np.asarray(value, dtype=float).copy()
-        self._widen = bool(self.standstill_velocity > 0 and np.any(self._standstill_margin))
+        # never above what the friction model can explain at rest (flags.py)
+        self._margin = np.minimum(self._standstill_margin, self.static_level)
+        self._widen = bool(self.standstill_velocity > 0 and np.any(self._margin))
 
     def standstill_weight(self, qd):
         """1 at rest, 0 above standstill_velocity, linear in between (threshold widening)."""
         return standstill_weight(qd, self.standstill_velocity)
 
-    def _flags(self, qdf) -> None:
-        a = np.abs(self.r)
+    def _flags(self, t, qdf, q, command=None, acknowledge=False) -> None:
         self.qd_filtered = qdf.copy()
-        if self._widen:
-            widen = standstill_weight(qdf, self.standstill_velocity)
-            widen *= self._standstill_margin
-            self.collision = a > self.thresholds + widen
-            self.contact = a > self.contact_thresholds + widen
-        else:
-            self.collision = a > self.thresholds
-            self.contact = a > self.contact_thresholds
+        self.collision, self.contact = self.flag_state.update(
+            self.flag_settings(), t, self.r, self.q_filtered, qdf, q, command, acknowledge)
         self.contact_link = contact_link_index(self.contact)
 
     # -- state for FMU get/set state ------------------------------------------------
@@ -227,7 +275,11 @@ class MomentumObserver:
                 "contact_thresholds": self.contact_thresholds.tolist(),
                 "standstill_margin": self.standstill_margin.tolist(),
                 "qd_filtered": self.qd_filtered.tolist(), "q_filtered": self.q_filtered.tolist(),
-                "force": self.force.tolist(),
+                "force": self.force.tolist(), "collision": self.collision.tolist(),
+                "contact": self.contact.tolist(), "flags": self.flag_state.get_state(),
+                "fault": self.fault, "fault_reason": self.fault_reason,
+                "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
+                "restart_after": self._restart_after,
                 "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h}
 
     def set_state(self, s: dict) -> None:
@@ -252,12 +304,19 @@ class MomentumObserver:
             self._A, self._B = (1.0 - e) / h, g - (1.0 - e)
         self.standstill_margin = np.array(s["standstill_margin"])
         self.q_filtered = np.array(s["q_filtered"])
+        self.qd_filtered = np.array(s["qd_filtered"])
         self.force = np.array(s["force"])
-        self._flags(np.array(s["qd_filtered"]))
+        self.collision = np.array(s["collision"], dtype=bool)
+        self.contact = np.array(s["contact"], dtype=bool)
+        self.contact_link = contact_link_index(self.contact)
+        self.flag_state.set_state(s["flags"])
+        self.fault, self.fault_reason = bool(s["fault"]), s["fault_reason"]
+        self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"])
+        self._restart_after = s["restart_after"]
 
 
-def check_inputs(t, q, qd, tau, n: int) -> None:
-    """Shape, finiteness and strictly increasing time of an offline recording."""
+def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
+    """Shape, finiteness and (unless ``time_faults``) strictly increasing time of a recording."""
     t = np.asarray(t)
     if t.ndim != 1 or len(t) < 2:
         raise InputError("a recording needs at least 2 samples")
@@ -272,24 +331,100 @@ def check_inputs(t, q, qd, tau, n: int) -> None:
     if not np.all(np.isfinite(t)):
         raise InputError("time has non-finite values")
     dt = np.diff(t)
-    if np.any(dt <= 0):
+    if not time_faults and np.any(dt <= 0):
         k = int(np.argmax(dt <= 0)) + 1
         raise InputError(f"time must increase strictly: row {k + 1} has t={t[k]} after t={t[k - 1]}")
 
 
-def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = None) -> ObserverResult:
+def time_segments(t, inputs) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """Split a recording where time does not advance, as :meth:`MomentumObserver.time_check` does.
+
+    Returns (segments: row indices each processed from a fresh start, fault rows, skipped rows:
+    exact repeats whose outputs are those of the row before).
+    """
+    N = len(t)
+    segments, faults, skips = [], [], []
+    cur: list[int] = [0]
+    t_prev, last, restart_after = t[0], 0, None
+    dt = np.diff(t)
+    if np.all(dt > 0):                       # the common case, without a Python loop
+        return [np.arange(N)], np.zeros(0, int), np.zeros(0, int)
+    for k in range(1, N):
+        if restart_after is not None:
+            if t[k] > restart_after:         # the observer restarts here
+                restart_after, cur, t_prev, last = None, [k], t[k], k
+                continue
+            restart_after = t[k]
+            faults.append(k)
+            continue
+        if t[k] > t_prev:
+            cur.append(k)
+            t_prev, last = t[k], k
+        elif t[k] == t_prev and np.array_equal(inputs[k], inputs[last]):
+            skips.append(k)
+        elif t[k] < t_prev:
+            faults.append(k)
+            restart_after = t[k]
+            segments.append(np.array(cur))
+            cur = []
+        else:
+            faults.append(k)
+    segments.append(np.array(cur))
+    segments = [sg for sg in segments if len(sg)]
+    return segments, np.array(faults, int), np.array(skips, int)
+
+
+def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = None,
+                q_d=None, qd_d=None) -> ObserverResult:
     """The observer over a whole recording; equals :meth:`MomentumObserver.step` per sample.
 
     Vectorised: friction, measurement correction and the prefilter act on whole
-    columns; only the pinocchio calls run per sample.
+    columns; only the pinocchio calls run per sample. ``q_d``, ``qd_d`` (N, n): the commanded
+    motion, if recorded. Rows whose time does not advance are faults (every collision flag
+    set), exact repeats keep the outputs of the row before, as in the streaming observer.
     """
-    obs = MomentumObserver(model)
-    if filter_tau is not None:
-        obs.set_filter_tau(filter_tau)
     t = np.asarray(t, dtype=float)
     q, qd, tau = (np.asarray(x, dtype=float) for x in (q, qd, tau))
     n = model.n
-    check_inputs(t, q, qd, tau, n)
+    check_inputs(t, q, qd, tau, n, time_faults=True)
+    command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
+    segs, faults, skips = time_segments(t, np.hstack([q, qd, tau]))
+    if len(segs) == 1 and len(segs[0]) == len(t):
+        return _run_segment(model, t, q, qd, tau, filter_tau, command)
+    parts = [_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
+                          None if command is None else (command[0][ix], command[1][ix])) for ix in segs]
+    N = len(t)
+    first = parts[0]
+    out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
+                                                               dtype=getattr(first, f).dtype))
+           for f in ("r", "collision", "collision_any", "contact", "tau_f", "qd_filtered", "threshold",
+                     "contact_link", "force", "fault", "widening", "rest_weight")}
+    written = np.zeros(N, bool)
+    for ix, res in zip(segs, parts):
+        for f, arr in out.items():
+            if arr is not None:
+                arr[ix] = getattr(res, f)
+        written[ix] = True
+    # rows not processed: repeats and faults take the row before (faults: flags asserted)
+    for k in range(N):
+        if not written[k] and k > 0:
+            for f, arr in out.items():
+                if arr is not None:
+                    arr[k] = arr[k - 1]
+    if len(faults):
+        out["fault"][faults] = True
+        out["collision"][faults] = True
+        out["collision_any"][faults] = True
+    return ObserverResult(t, **out)
+
+
+def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command) -> ObserverResult:
+    """One stretch of strictly increasing time from a fresh observer."""
+    obs = MomentumObserver(model)
+    if filter_tau is not None:
+        obs.set_filter_tau(filter_tau)
+    n = model.n
+    q_raw = q
     tau_c = obs._correct_torque(tau)
     if np.any(model.time_delay):
         q, qd = delay_offline(t, q, model.time_delay), delay_offline(t, qd, model.time_delay)
@@ -304,33 +439,30 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
         tau_f = obs._friction(qf, qdf)
         net = y[:, 2 * n:] - tau_f
     N = len(t)
-    p, beta = model.dynamics.observer_terms_batch(qf, qdf)
+    p, beta = obs.dynamics.observer_terms_batch(qf, qdf)
     beta += net
-    h = np.diff(t)
-    drive = np.zeros((N, n))
     r_prime = np.zeros((N, n))
-    uniform = uniform_steps(h)
-    if uniform:
-        e, g = foh_coefficients(float(h[0]), obs.K_r)
-        drive[1:] = ((1.0 - e) * (np.diff(p, axis=0) / h[0] - beta[:-1])
-                     - g * np.diff(beta, axis=0))
-        for j in range(n):
-            r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
-    else:
-        for k in range(1, N):
-            e, g = foh_coefficients(h[k - 1], obs.K_r)
-            r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
-                          - g * (beta[k] - beta[k - 1]))
+    if N > 1:
+        h = np.diff(t)
+        if uniform_steps(h):
+            drive = np.zeros((N, n))
+            e, g = foh_coefficients(float(h[0]), obs.K_r)
+            drive[1:] = ((1.0 - e) * (np.diff(p, axis=0) / h[0] - beta[:-1])
+                         - g * np.diff(beta, axis=0))
+            for j in range(n):
+                r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
+        else:
+            for k in range(1, N):
+                e, g = foh_coefficients(h[k - 1], obs.K_r)
+                r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
+                              - g * (beta[k] - beta[k - 1]))
     r = r_prime * obs.K
-    a = np.abs(r)
-    widen = obs.standstill_margin * obs.standstill_weight(qdf)
-    col = a > obs.thresholds + widen
-    con = a > obs.contact_thresholds + widen
+    col, con, widen, rest_w = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command)
     force = None
     link = contact_link_index(con)
     if obs.force_estimator is not None:
         force = np.zeros((N, 3))
         for k in np.flatnonzero(link):
-            force[k] = obs.force_estimator.estimate(qf[k], r[k])
+            force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
     return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
-                          link, force)
+                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w)

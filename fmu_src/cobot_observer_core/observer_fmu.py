@@ -2,14 +2,30 @@
 
 Timing: ``doStep(t, h)`` processes the input sample of time ``t`` (the inputs
 the master set before the call) and its outputs are the residual *of that
-sample*. Outputs depend directly on inputs. A master that records outputs at
-``t + h`` after the step (``fmpy simulate``) therefore shows sample k's
-residual one communication step later; the values are those of the offline API.
+sample*. Outputs change only in ``doStep`` (the model description declares no
+direct input dependencies). A master that records outputs at ``t + h`` after the
+step (``fmpy simulate``) therefore shows sample k's residual one communication
+step later; the values are those of the offline API.
 
 Bad inputs (NaN, Inf, |q| > 100 rad, |qd| > 10x the URDF velocity limit,
 |tau| > 10x the effort limit) never raise: ``fault`` and every collision flag
 are asserted (fail-safe), the observer state is held, a warning names the
-input, and the next sane sample recovers.
+input, and the next sane sample recovers. Time that does not advance is a fault
+too (a communication point not after the last sample's, or a repeated one with
+other inputs); an exact repeat is only skipped; after time went backwards the
+observer restarts at the next later sample (observer.MomentumObserver.time_check).
+
+Detection at rest (flags.py): with ``command_inputs`` true, the inputs ``q_d[i]``,
+``qd_d[i]`` (commanded position, velocity) decide where a joint is at rest and its
+thresholds may be widened; without them a joint must rest ``standstill_dwell`` s
+first. Collision flags latch: they stay raised while |r| is above the contact
+threshold and ``hold_time`` s after; ``acknowledge`` releases them. The blind zone
+at rest, per joint, is ``threshold + min(standstill_margin, static friction)``
+(documentation/index.html in the FMU lists it).
+
+Parameters of variability "fixed" (K_r, K, filter_tau, compiled_kernel,
+command_inputs) cannot change after initialisation: setting one is an error
+(fmi2Error, logged), never silently ignored.
 
 Speed: the step runs compiled (``kernel.CompiledStep``, the library built into
 ``resources/kernel/`` by ``cobot-observer build``) unless the parameter
@@ -61,6 +77,12 @@ class ObserverFmu:
         self.q = T.add_array("q", n, "real", "input", "continuous", "rad", 0.0, "joint angle")
         self.qd = T.add_array("qd", n, "real", "input", "continuous", "rad/s", 0.0, "joint velocity")
         self.tau = T.add_array("tau", n, "real", "input", "continuous", "N.m", 0.0, "joint torque")
+        self.q_d = T.add_array("q_d", n, "real", "input", "continuous", "rad", 0.0,
+                               "commanded joint angle (read if command_inputs)")
+        self.qd_d = T.add_array("qd_d", n, "real", "input", "continuous", "rad/s", 0.0,
+                                "commanded joint velocity (read if command_inputs)")
+        self.ack = T.add("acknowledge", "boolean", "input", "discrete", None, False,
+                         "release latched collision flags (while true, flags do not latch)")
         self.r = T.add_array("r", n, "real", "output", "continuous", "N.m", None,
                              "residual: estimated external torque")
         self.col = T.add_array("collision", n, "boolean", "output", "discrete", None, None,
@@ -71,13 +93,15 @@ class ObserverFmu:
                                "|r| above the lower contact threshold")
         self.con_any = T.add("contact", "boolean", "output", "discrete", None, None, "any joint in contact")
         self.fault = T.add("fault", "boolean", "output", "discrete", None, None,
-                           "input sample rejected (NaN, Inf or absurd); outputs fail-safe")
+                           "input sample rejected (NaN, Inf, absurd, or time not advancing); "
+                           "outputs fail-safe")
         self.tau_f = T.add_array("tau_f", n, "real", "output", "continuous", "N.m", None,
                                  "friction torque compensated")
         self.link = T.add("contact_link", "integer", "output", "discrete", None, None,
                           "most distal joint in contact, 1-based (its child link); 0 = none")
         self.F = T.add_array("F_est", 3, "real", "output", "continuous", "N", None,
-                             "contact force at the TCP frame, (J_v^T)^+ r (world axes)")
+                             "contact force on the contact link (at its distal end), (J_v^T)^+ r/K "
+                             "(world axes); NaN where undefined (fewer than 3 joints before the link)")
         self.K_r = T.add_array("K_r", n, "real", "parameter", "fixed", "1/s", list(s.K_r), "observer gain")
         self.K = T.add_array("K", n, "real", "parameter", "fixed", None, list(s.K), "proportional gain (eq. 13)")
         self.th = T.add_array("threshold", n, "real", "parameter", "tunable", "N.m", list(s.thresholds),
@@ -85,13 +109,23 @@ class ObserverFmu:
         self.cth = T.add_array("contact_threshold", n, "real", "parameter", "tunable", "N.m",
                                list(s.contact_thresholds), "contact threshold")
         self.ssm = T.add_array("standstill_margin", n, "real", "parameter", "tunable", "N.m",
-                               list(s.standstill_margin), "threshold widening at rest")
+                               list(s.standstill_margin),
+                               "threshold widening at rest (capped by the model's static friction)")
+        self.ptol = T.add("standstill_position_tolerance", "real", "parameter", "tunable", "rad",
+                          s.standstill_position_tolerance,
+                          "a joint further from its command (or from where it came to rest) is not at rest")
+        self.dwell = T.add("standstill_dwell", "real", "parameter", "tunable", "s", s.standstill_dwell,
+                           "without command inputs: time at rest before the widening applies")
+        self.hold = T.add("hold_time", "real", "parameter", "tunable", "s", s.hold_time,
+                          "a raised collision flag drops this long after |r| < contact threshold")
         self.ftau = T.add("filter_tau", "real", "parameter", "fixed", "s", s.filter_tau,
                           "prefilter time constant (0 = off)")
         self.fcomp = T.add("friction_compensation", "boolean", "parameter", "tunable", None,
                            s.friction_compensation, "compensate friction")
         self.ckern = T.add("compiled_kernel", "boolean", "parameter", "fixed", None, True,
                            "run the compiled step of resources/kernel (false: the numpy reference)")
+        self.cmd_on = T.add("command_inputs", "boolean", "parameter", "fixed", None, False,
+                            "read q_d, qd_d (the controller's command) to decide where joints are at rest")
         apply_build_defaults(T, resources)
         self.resources = Path(resources)
         self.kernel: kernel.CompiledStep | None = None
@@ -104,11 +138,15 @@ class ObserverFmu:
         self._in_limit = np.concatenate([np.full(n, ABSURD_Q), self.vel_limit, self.eff_limit])
         self._dirty = True
         self._faulted = False
+        self._initialized = False
+        self._fixed = np.array([i for i, v in enumerate(T.info)
+                                if v.causality == "parameter" and v.variability == "fixed"], dtype=np.intp)
 
     # -- FMI callbacks -----------------------------------------------------------------
     def exit_initialization_mode(self) -> None:
         self._apply_parameters(initial=True)
         self._setup_kernel()
+        self._initialized = True
 
     def _setup_kernel(self) -> None:
         """Use the compiled step if asked for and possible; say which path runs."""
@@ -118,7 +156,8 @@ class ObserverFmu:
             return
         lib_path = kernel.library_path(self.resources)
         T, one = self.table, lambda vr: slice(vr, vr + 1)
-        io = kernel.KernelIO(self.n, inputs=self._inputs, r=T.reals[self.r], tau_f=T.reals[self.tau_f],
+        io = kernel.KernelIO(self.n, inputs=self._inputs, command=T.reals[self.q_d.start:self.qd_d.stop],
+                             r=T.reals[self.r], tau_f=T.reals[self.tau_f],
                              F=T.reals[self.F], collision=T.bools[self.col],
                              collision_any=T.bools[one(self.col_any)], contact=T.bools[self.con],
                              contact_any=T.bools[one(self.con_any)], fault=T.bools[one(self.fault)],
@@ -140,6 +179,11 @@ class ObserverFmu:
         R, B = self.table.reals, self.table.bools
         K_r, K, th, cth, ssm = R[self.K_r], R[self.K], R[self.th], R[self.cth], R[self.ssm]
         ftau = float(R[self.ftau])
+        timing = {k: float(R[vr]) for k, vr in (("standstill_position_tolerance", self.ptol),
+                                                ("standstill_dwell", self.dwell), ("hold_time", self.hold))}
+        for k, v in timing.items():
+            if not (np.isfinite(v) and v >= 0):
+                raise ModelError(f"parameter {k} = {v} is invalid (must be >= 0)")
         for name, v, lo in (("K_r", K_r, 0.0), ("K", K, None), ("threshold", th, None),
                             ("contact_threshold", cth, None), ("standstill_margin", ssm, None)):
             if not np.all(np.isfinite(v)) or (lo is not None and np.any(v <= lo)) or np.any(v < 0):
@@ -153,6 +197,8 @@ class ObserverFmu:
             if ftau != o.filter.tau:
                 o.set_filter_tau(ftau)
         o.thresholds, o.contact_thresholds = th.copy(), cth.copy()
+        o.position_tolerance = timing["standstill_position_tolerance"]
+        o.dwell, o.hold_time = timing["standstill_dwell"], timing["hold_time"]
         o.standstill_margin = ssm.copy()
         o.compensate = bool(B[self.fcomp])
         if self.kernel is not None:
@@ -164,13 +210,26 @@ class ObserverFmu:
             self._inputs[:] = values
             return
         idx = self.table.indices(vrs)
+        self._refuse_fixed(idx)
         self.table.reals[idx] = values
         if idx.size and idx.max() >= self._first_param:
             self._dirty = True
 
     def set_boolean(self, vrs, values) -> None:
-        self.table.bools[self.table.indices(vrs)] = values
-        self._dirty = True
+        idx = self.table.indices(vrs)
+        self._refuse_fixed(idx)
+        self.table.bools[idx] = values
+        if not (idx.size == 1 and idx[0] == self.ack):    # the acknowledge input is read per step
+            self._dirty = True
+
+    def _refuse_fixed(self, idx: np.ndarray) -> None:
+        """A fixed parameter set after initialisation: an error (the master gets fmi2Error)."""
+        if self._initialized and idx.size and np.isin(idx, self._fixed).any():
+            names = [self.table.info[i].name for i in idx if i in self._fixed]
+            msg = (f"parameter(s) {', '.join(names)} are fixed: they cannot change after "
+                   f"initialisation (value not set)")
+            self.slave.log(msg, _status("error"))
+            raise ValueError(msg)
 
     def do_step(self, t: float, h: float) -> bool:
         if not h > 0.0:
@@ -183,11 +242,16 @@ class ObserverFmu:
             except ModelError as exc:
                 self.slave.log(str(exc), _status("error"))
                 return False
+        command = bool(self.table.bools[self.cmd_on])
+        ack = bool(self.table.bools[self.ack])
         k = self.kernel
         if k is not None:
-            status = k.step(t)
+            status = k.step(t, command, ack)
             if status == kernel.FAULT:
                 return self._fault(t)
+            if status == kernel.TIME_FAULT:
+                return self._fault(t, f"time {t} s does not advance past the last sample's "
+                                      f"{k.t_prev:.17g} s (or went backwards before)")
             if self._faulted:
                 self._clear_fault(t)
                 if status == kernel.SKIP:
@@ -197,11 +261,12 @@ class ObserverFmu:
         q, qd, tau = R[self.q], R[self.qd], R[self.tau]
         if self._check(q, qd, tau):
             return self._fault(t)
+        o = self.obs
+        o.step(t, q, qd, tau, *((R[self.q_d], R[self.qd_d]) if command else (None, None)), acknowledge=ack)
+        if o.fault:
+            return self._fault(t, o.fault_reason)
         if self._faulted:
             self._clear_fault(t)
-        o = self.obs
-        if o.t_prev is None or t > o.t_prev:
-            o.step(t, q, qd, tau)
         R[self.r] = o.r
         R[self.tau_f] = o.tau_f
         B[self.col] = o.collision
@@ -213,11 +278,11 @@ class ObserverFmu:
         R[self.F] = o.force
         return True
 
-    def _fault(self, t: float) -> bool:
-        """Absurd input: hold the state, assert every collision flag and ``fault`` (fail-safe)."""
+    def _fault(self, t: float, problem: str = "") -> bool:
+        """Bad input or time: hold the state, assert every collision flag and ``fault`` (fail-safe)."""
         R, B = self.table.reals, self.table.bools
         if not self._faulted:
-            problem = self._check(R[self.q], R[self.qd], R[self.tau]) or "input rejected"
+            problem = problem or self._check(R[self.q], R[self.qd], R[self.tau]) or "input rejected"
             self.slave.log(f"t={t}: fault, {problem}; outputs fail-safe (collision asserted)",
                            _status("warning"))
         self._faulted = True
@@ -260,8 +325,8 @@ class ObserverFmu:
         self._dirty = False
 
     def to_xml(self, root):
-        inputs = list(range(self.q.start, self.tau.stop))
-        deps = {i: inputs for i, v in enumerate(self.table.info) if v.causality == "output"}
+        # outputs change only in doStep: no direct feed-through from any input
+        deps = {i: [] for i, v in enumerate(self.table.info) if v.causality == "output"}
         return patch_model_description(root, self.table, deps)
 
 

@@ -14,7 +14,11 @@
  *      (data.C), all read through their data views --
  *   cobs_post  p = (M + diag(I_rotor)) qd, beta = tau - tau_f + C^T qd - G, the exact
  *              first-order-hold momentum update (observer.py, module docstring), residual,
- *              standstill-widened thresholds, flags, contact link, FMU outputs.
+ *              the flag logic of flags.FlagState (standstill widening only at rest, latching),
+ *              contact link, FMU outputs.
+ * Time (observer.MomentumObserver.time_check): a sample not later than the last one is a
+ * TIME_FAULT, an exact repeat (same time, same inputs) a SKIP; after time went backwards,
+ * the next later sample returns RESTART (the caller resets the observer and calls again).
  *
  * Build: cc -O2 -std=c99 -fPIC -shared -ffp-contract=off observer_kernel.c -lm
  * (no FMA contraction, no fast-math: the same roundings as numpy's.)
@@ -23,23 +27,23 @@
 #include <stdint.h>
 #include <string.h>
 
-#define COBS_ABI 1
+#define COBS_ABI 2
 #define N_BASIS 6            /* effects.BASIS: qd, 1, sin q, cos q, sin 2q, cos 2q */
 #define STEP_RTOL 1e-9       /* filters.STEP_RTOL */
 
-enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2 };
+enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2, COBS_TIME_FAULT = 3, COBS_RESTART = 4 };
 
 typedef struct {
     int32_t abi, n, n_exp;
-    int32_t compensate, friction_on_raw, measurement, widen, has_force;
-    double band, filter_tau, standstill_velocity;
+    int32_t compensate, friction_on_raw, measurement, widen, has_force, has_command, acknowledge;
+    double band, filter_tau, standstill_velocity, position_tolerance, dwell, hold_time;
     /* friction basis (CompiledFriction): L2[2][6 + n_exp][n], neg_d[2][n_exp][n] */
     const double *L2, *neg_d;
     const double *offset, *scale, *rotor;
-    const double *K_r, *K, *th, *cth, *ssm;
+    const double *K_r, *K, *th, *cth, *ssm;   /* ssm: the widening, capped by the friction model */
     const double *in_limit;          /* 3n */
-    /* FMU I/O: in -> q, qd, tau (3n consecutive) */
-    const double *in;
+    /* FMU I/O: in -> q, qd, tau (3n consecutive); cmd -> q_d, qd_d (2n, read if has_command) */
+    const double *in, *cmd;
     double *out_r, *out_tau_f, *out_F;
     uint8_t *out_col, *out_col_any, *out_con, *out_con_any, *out_fault;
     int64_t *out_link;
@@ -48,14 +52,17 @@ typedef struct {
     /* work: qf (n) then qdf (n), passed to pinocchio; u (3n); basis (2 (6 + n_exp)); net (n) */
     double *qfd, *u, *phi, *net;
     /* state */
-    int32_t has_prev, filter_started;
+    int32_t has_prev, filter_started, restart_pending;
     int64_t contact_link;
-    double t_prev, t_cur, h, filter_h, filter_e, filter_g, obs_h;
+    double t_prev, t_cur, h, filter_h, filter_e, filter_g, obs_h, restart_after;
     double *y, *u_prev;                        /* filter, 3n */
     double *p_prev, *beta_prev, *r_prime, *r, *tau_f, *q_filtered, *qd_filtered;
     double *e, *g, *A, *B;                     /* momentum update coefficients for obs_h */
     uint8_t *collision, *contact;
     double *force;                             /* 3: F_hat, filled from Python in contact */
+    double *in_prev;                           /* 3n: inputs of the last processed sample */
+    uint8_t *resting, *held;                   /* flags.FlagState */
+    double *anchor, *rest_since, *last_above, *widen_now;
 } cobs_t;
 
 int cobs_abi(void) { return COBS_ABI; }
@@ -66,7 +73,7 @@ static int same_step(double h, double h_ref, int valid)
     return valid && fabs(h - h_ref) <= STEP_RTOL * h_ref;
 }
 
-/* tau_f = N + w (P - N), P, N: basis rows times coefficients, summed per branch. */
+/* tau_f = w_pos P + w_neg N, P, N: basis rows times coefficients, summed per branch. */
 static void friction(const cobs_t *o, const double *q, const double *qd, double *tau_f)
 {
     const int n = o->n, K = o->n_exp, rows = N_BASIS + K;
@@ -91,19 +98,18 @@ static void friction(const cobs_t *o, const double *q, const double *qd, double 
                 s += L[k * n + j] * p[k];
             both[b] = s;
         }
-        double w;
+        /* branch weights max(+-sigma, 0), sigma = clip(qd/band, -1, 1) (friction.branch_weights) */
+        double sg;
         if (o->band <= 0.0) {
-            const double sg = qd[j] > 0.0 ? 1.0 : (qd[j] < 0.0 ? -1.0 : 0.0);
-            w = 0.5 * (1.0 + sg);
+            sg = qd[j] > 0.0 ? 1.0 : (qd[j] < 0.0 ? -1.0 : 0.0);
         } else {
-            w = qd[j] * (0.5 / o->band);
-            w += 0.5;
-            w = w > 0.0 ? w : 0.0;
-            w = w < 1.0 ? w : 1.0;
+            sg = qd[j] * (1.0 / o->band);
+            sg = sg > -1.0 ? sg : -1.0;
+            sg = sg < 1.0 ? sg : 1.0;
         }
-        double pos = both[0] - both[1];
-        pos *= w;
-        tau_f[j] = pos + both[1];
+        const double pos = both[0] * (sg > 0.0 ? sg : 0.0);
+        const double neg = both[1] * (-sg > 0.0 ? -sg : 0.0);
+        tau_f[j] = pos + neg;
     }
 }
 
@@ -139,8 +145,22 @@ int cobs_pre(cobs_t *o, double t)
     for (int i = 0; i < 3 * n; i++)
         if (!(fabs(in[i]) <= o->in_limit[i]))      /* NaN lands here too */
             return COBS_FAULT;
-    if (o->has_prev && !(t > o->t_prev))
-        return COBS_SKIP;
+    if (o->restart_pending) {
+        if (t > o->restart_after)
+            return COBS_RESTART;
+        o->restart_after = t;
+        return COBS_TIME_FAULT;
+    }
+    if (o->has_prev && !(t > o->t_prev)) {
+        if (t == o->t_prev && memcmp(in, o->in_prev, 3 * n * sizeof(double)) == 0)
+            return COBS_SKIP;
+        if (t < o->t_prev) {
+            o->restart_pending = 1;
+            o->restart_after = t;
+        }
+        return COBS_TIME_FAULT;
+    }
+    memcpy(o->in_prev, in, 3 * n * sizeof(double));
     const double *q = in, *qd = in + n, *tau = in + 2 * n;
     double *u = o->u;
     o->h = o->has_prev ? t - o->t_prev : 0.0;
@@ -230,14 +250,38 @@ int64_t cobs_post(cobs_t *o)
         o->qd_filtered[j] = qdf[j];
         const double a = fabs(o->r[j]);
         double widen = 0.0;
-        if (o->widen) {
+        if (o->widen) {                                  /* flags.FlagState.rest_ok */
+            const double t = o->t_cur;
+            const int still = fabs(qdf[j]) < o->standstill_velocity;
+            int ok;
+            if (o->has_command) {
+                ok = still && fabs(o->cmd[n + j]) < o->standstill_velocity
+                     && fabs(o->in[j] - o->cmd[j]) <= o->position_tolerance;
+            } else {
+                if (still && (!o->resting[j] || fabs(qf[j] - o->anchor[j]) > o->position_tolerance)) {
+                    o->anchor[j] = qf[j];
+                    o->rest_since[j] = t;
+                }
+                o->resting[j] = (uint8_t)still;
+                ok = still && t - o->rest_since[j] >= o->dwell;
+            }
             double w = fabs(qdf[j]);
             w *= -1.0 / o->standstill_velocity;
             w += 1.0;
-            widen = (w > 0.0 ? w : 0.0) * o->ssm[j];
+            w = (w > 0.0 ? w : 0.0) * o->ssm[j];
+            widen = ok ? w : 0.0;
         }
-        o->collision[j] = a > o->th[j] + widen;          /* widen = 0 exactly when off */
+        o->widen_now[j] = widen;
+        const int raw = a > o->th[j] + widen;
         o->contact[j] = a > o->cth[j] + widen;
+        const int above = raw || a > o->cth[j];
+        if (above)
+            o->last_above[j] = o->t_cur;
+        if (o->acknowledge)
+            o->held[j] = (uint8_t)raw;
+        else
+            o->held[j] = (uint8_t)(raw || (o->held[j] && (above || o->t_cur - o->last_above[j] < o->hold_time)));
+        o->collision[j] = o->held[j];
         if (o->contact[j])
             link = j + 1;
     }

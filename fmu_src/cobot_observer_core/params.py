@@ -45,6 +45,10 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
     "friction_velocity": "raw",   # evaluate friction on "raw" or "filtered" qd
     "standstill_margin": "auto",  # [N*m] added to thresholds at rest; "auto" = static friction level
     "standstill_velocity": 0.05,  # [rad/s] below this the margin fades in (linearly to |qd| = 0)
+    "standstill_position_tolerance": 0.001,  # [rad] a joint further from its command (or from
+                                  # where it came to rest) is not at rest: no widening
+    "standstill_dwell": 0.5,      # [s] without a command, widen only after this long at rest
+    "hold_time": 0.5,             # [s] a raised collision flag drops this long after |r| < contact level
     "tcp_frame": None,            # frame for the contact-force estimate; None = last frame of the URDF
     "force_estimate": True,       # compute F_hat = (J_v^T)^+ r at tcp_frame
 }
@@ -163,7 +167,8 @@ def validate_observer(obs: Any, where: str) -> dict:
                 raise ModelError(f"{where}: K_r must be > 0, got {x}")
             if key != "K_r" and x < 0:
                 raise ModelError(f"{where}: '{key}' must be >= 0, got {x}")
-    for key in ("filter_tau", "zero_velocity_band", "standstill_velocity"):
+    for key in ("filter_tau", "zero_velocity_band", "standstill_velocity", "standstill_position_tolerance",
+                "standstill_dwell", "hold_time"):
         x = out[key]
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
             raise ModelError(f"{where}: '{key}' must be a number >= 0, got {x!r}")

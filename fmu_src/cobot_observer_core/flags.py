@@ -1,0 +1,182 @@
+"""Collision and contact flags from the residual: standstill widening, latching, time faults.
+
+Streaming (:class:`FlagState`, one call per sample) and offline (:func:`offline_flags`,
+whole arrays) give the same flags; the compiled kernel mirrors the streaming form.
+
+Rules (the safety function; README "Detection at rest" states the resulting blind zone):
+
+* **Widening at rest.** A resting joint's friction holds it anywhere within its static
+  level, so its residual may reach that level without a contact. Its thresholds are
+  widened there by ``margin`` (at most the friction model's static level), weighted by
+  ``standstill_weight(qd_filtered)`` and only for a joint that is *at rest*:
+  - with a command (q_d, qd_d): commanded to rest (|qd_d| < standstill_velocity) and at
+    its commanded position (|q - q_d| <= position_tolerance). A joint pinned away from its
+    command, or commanded to move but not moving, is not at rest;
+  - without one: resting (|qd_filtered| < standstill_velocity) for at least ``dwell``
+    seconds without drifting more than ``position_tolerance`` from where it came to rest
+    (a joint pushed while resting starts its rest anew).
+* **Latching.** A collision flag, once raised, stays raised while |r| is above the
+  *un-widened* contact threshold, and drops only after ``hold_time`` seconds below it, or
+  on an acknowledge. A contact that stalls its joint therefore stays flagged.
+* **Faults** (bad inputs, time that does not advance) assert every collision flag; that is
+  the caller's part (observer.py, observer_fmu.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def standstill_weight(qd, standstill_velocity: float) -> np.ndarray:
+    """Weight of the standstill widening: 1 at rest, 0 above standstill_velocity, linear between.
+
+    The one implementation (streaming, offline and ``calibrate`` use it); a few in-place numpy
+    calls because it runs every observer step.
+    """
+    if standstill_velocity <= 0:
+        return np.zeros(np.shape(qd))
+    w = np.abs(qd)
+    w *= -1.0 / standstill_velocity
+    w += 1.0
+    return np.maximum(w, 0.0, out=w)
+
+
+@dataclass
+class FlagSettings:
+    """Per-joint thresholds [N*m] and the timing of widening and latching."""
+
+    thresholds: np.ndarray
+    contact_thresholds: np.ndarray
+    margin: np.ndarray                  # widening at rest, already capped by the friction model
+    standstill_velocity: float          # [rad/s]
+    position_tolerance: float           # [rad]
+    dwell: float                        # [s] time at rest before widening (no command)
+    hold_time: float                    # [s] a raised flag drops this long after |r| < contact level
+
+    @property
+    def widens(self) -> bool:
+        return bool(self.standstill_velocity > 0 and np.any(self.margin))
+
+
+def command_rest(q, qd_d, q_d, standstill_velocity: float, tol: float) -> np.ndarray:
+    """Commanded to rest at its commanded position (NaN commands: not at rest)."""
+    with np.errstate(invalid="ignore"):
+        return (np.abs(qd_d) < standstill_velocity) & (np.abs(np.asarray(q) - q_d) <= tol)
+
+
+class FlagState:
+    """The streaming flag logic's state (per joint)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.n
+        self.resting = np.zeros(n, dtype=bool)
+        self.anchor = np.zeros(n)
+        self.rest_since = np.zeros(n)
+        self.held = np.zeros(n, dtype=bool)
+        self.last_above = np.full(n, -np.inf)
+        self.widen = np.zeros(n)
+
+    def rest_ok(self, s: FlagSettings, t: float, qf, qdf, q, command) -> np.ndarray:
+        """Where the widening may apply at this sample (updates the rest state)."""
+        still = np.abs(qdf) < s.standstill_velocity
+        if command is not None:
+            q_d, qd_d = command
+            return still & command_rest(q, qd_d, q_d, s.standstill_velocity, s.position_tolerance)
+        new = still & (~self.resting | (np.abs(qf - self.anchor) > s.position_tolerance))
+        self.anchor = np.where(new, qf, self.anchor)
+        self.rest_since = np.where(new, t, self.rest_since)
+        self.resting = still
+        return still & (t - self.rest_since >= s.dwell)
+
+    def update(self, s: FlagSettings, t: float, r, qf, qdf, q, command=None, acknowledge: bool = False):
+        """(collision, contact) for the residual r of the sample at time t."""
+        a = np.abs(r)
+        if s.widens:
+            ok = self.rest_ok(s, t, qf, qdf, q, command)
+            w = standstill_weight(qdf, s.standstill_velocity)
+            w *= s.margin
+            self.widen = np.where(ok, w, 0.0)
+        else:
+            self.widen = np.zeros(self.n)
+        raw = a > s.thresholds + self.widen
+        contact = a > s.contact_thresholds + self.widen
+        above = raw | (a > s.contact_thresholds)
+        self.last_above = np.where(above, t, self.last_above)
+        if acknowledge:
+            self.held = raw
+        else:
+            self.held = raw | (self.held & (above | (t - self.last_above < s.hold_time)))
+        return self.held.copy(), contact
+
+    def get_state(self) -> dict:
+        return {k: getattr(self, k).tolist() for k in
+                ("resting", "anchor", "rest_since", "held", "last_above", "widen")}
+
+    def set_state(self, d: dict) -> None:
+        for k in ("resting", "held"):
+            setattr(self, k, np.array(d[k], dtype=bool))
+        for k in ("anchor", "rest_since", "last_above", "widen"):
+            setattr(self, k, np.array(d[k], dtype=float))
+
+
+def _ffill_index(mask: np.ndarray) -> np.ndarray:
+    """Per column, the index of the last True at or before each row (-1 before the first)."""
+    idx = np.where(mask, np.arange(len(mask))[:, None], -1)
+    return np.maximum.accumulate(idx, axis=0)
+
+
+def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
+    """:meth:`FlagState.rest_ok` over a recording (N, n)."""
+    still = np.abs(qdf) < s.standstill_velocity
+    if command is not None:
+        q_d, qd_d = command
+        return still & command_rest(q, qd_d, q_d, s.standstill_velocity, s.position_tolerance)
+    N, n = qf.shape
+    since = np.full((N, n), np.inf)
+    tol = s.position_tolerance
+    for j in range(n):
+        st = still[:, j]
+        starts = np.flatnonzero(st & ~np.concatenate([[False], st[:-1]]))
+        ends = np.flatnonzero(st & ~np.concatenate([st[1:], [False]])) + 1
+        x = qf[:, j]
+        for a, e in zip(starts, ends):
+            # the rest restarts wherever the joint drifts beyond tol from its anchor
+            while a < e:
+                out = np.flatnonzero(np.abs(x[a:e] - x[a]) > tol)
+                b = e if out.size == 0 else a + int(out[0])
+                since[a:b, j] = t[a]
+                a = b
+    return still & (t[:, None] - since >= s.dwell)
+
+
+def latch_offline(s: FlagSettings, t, a, raw) -> np.ndarray:
+    """:meth:`FlagState.update`'s latch over a recording: a raised flag holds while |r| is
+    above the contact threshold and for hold_time after."""
+    above = raw | (a > s.contact_thresholds)
+    li = _ffill_index(above)
+    last_above = np.where(li >= 0, t[np.maximum(li, 0)], -np.inf)
+    cont = above | (t[:, None] - last_above < s.hold_time)
+    prev = np.concatenate([np.zeros((1, cont.shape[1]), bool), cont[:-1]])
+    run_start = _ffill_index(cont & ~prev)
+    return cont & (_ffill_index(raw) >= run_start) & (run_start >= 0)
+
+
+def offline_flags(s: FlagSettings, t, r, qf, qdf, q, command=None):
+    """(collision, contact, widening, rest weight) over a recording; the flags equal
+    FlagState.update per sample. The rest weight (N, n) is standstill_weight where the joint is
+    at rest by the rules above, else 0: the widening is margin * rest weight."""
+    a = np.abs(r)
+    if s.standstill_velocity > 0:
+        w = standstill_weight(qdf, s.standstill_velocity)
+        w = np.where(rest_ok_offline(s, t, qf, qdf, q, command), w, 0.0)
+    else:
+        w = np.zeros_like(a)
+    widen = w * s.margin if s.widens else np.zeros_like(a)
+    raw = a > s.thresholds + widen
+    contact = a > s.contact_thresholds + widen
+    return latch_offline(s, t, a, raw), contact, widen, w
