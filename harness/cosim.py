@@ -2,7 +2,8 @@
 
 Fixed communication step h. At each communication point t_k:
 
-1. the plant's outputs of t_k (measured q, qd, tau) go to every observer;
+1. the plant's outputs of t_k (measured q, qd, tau) go to every observer, and the commanded
+   q_d, qd_d to each observer whose parameter ``command_inputs`` is true;
 2. each observer steps from t_k (processing that sample: r(t_k), flags);
 3. optionally the first observer's ``collision`` -> plant ``stop`` and r -> plant ``r``;
 4. the row of t_k is recorded; the plant steps from t_k to t_k + h.
@@ -36,7 +37,7 @@ class CosimResult:
     log: list
 
 
-PLANT_ARRAYS = ("q", "qd", "tau", "tau_ext", "tau_f", "q_true", "qd_true", "tcp")
+PLANT_ARRAYS = ("q", "qd", "tau", "tau_ext", "tau_f", "q_true", "qd_true", "tcp", "q_d", "qd_d")
 PLANT_SCALARS = ("contact_force", "tcp_speed")
 OBS_ARRAYS_REAL = ("r", "tau_f")
 OBS_ARRAYS_BOOL = ("collision", "contact")
@@ -61,8 +62,17 @@ def run_cosim(plant_fmu: Path, plant_params: dict, observers: list[ObserverSpec]
         p_vr = {k: plant.array_vrs(k) for k in PLANT_ARRAYS}
         p_sc = [plant.vr(k) for k in PLANT_SCALARS]
         n = len(p_vr["q"])
-        p_vr["q"] + p_vr["qd"] + p_vr["tau"]
-        o_in = [o.array_vrs("q") + o.array_vrs("qd") + o.array_vrs("tau") for o in obs]
+        at = {}                                   # column of each plant array in the output block
+        col = 0
+        for key in PLANT_ARRAYS:
+            at[key] = col
+            col += len(p_vr[key])
+        cmd = [bool(spec.parameters.get("command_inputs")) for spec in observers]
+        o_in = [o.array_vrs("q") + o.array_vrs("qd") + o.array_vrs("tau")
+                + (o.array_vrs("q_d") + o.array_vrs("qd_d") if c else []) for o, c in zip(obs, cmd)]
+        # per observer: the plant-output columns it is fed (measurement, then the command)
+        o_cols = [np.r_[0:3 * n, at["q_d"]:at["q_d"] + n, at["qd_d"]:at["qd_d"] + n] if c else np.s_[:3 * n]
+                  for c in cmd]
         o_real = [o.array_vrs("r") + o.array_vrs("tau_f") + o.array_vrs("F_est") for o in obs]
         o_int = [[o.vr("contact_link")] for o in obs]
         o_bool = [o.array_vrs("collision") + o.array_vrs("contact") + [o.vr(k) for k in OBS_SCALARS_BOOL]
@@ -82,9 +92,8 @@ def run_cosim(plant_fmu: Path, plant_params: dict, observers: list[ObserverSpec]
             t = t_axis[k]
             pv = p_out.get()
             P[k] = pv
-            meas = pv[:3 * n]
             for i, o in enumerate(obs):
-                o_in_b[i].set(meas)
+                o_in_b[i].set(pv[o_cols[i]])
                 o.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=step)
                 OR[i][k] = o_real_b[i].get()
                 OB[i][k] = ob = o_bool_b[i].get()

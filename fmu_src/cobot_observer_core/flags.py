@@ -9,9 +9,11 @@ Rules (the safety function; README "Detection at rest" states the resulting blin
   level, so its residual may reach that level without a contact. Its thresholds are
   widened there by ``margin`` (at most the friction model's static level), weighted by
   ``standstill_weight(qd_filtered)`` and only for a joint that is *at rest*:
-  - with a command (q_d, qd_d): commanded to rest (|qd_d| < standstill_velocity) and at
-    its commanded position (|q - q_d| <= position_tolerance). A joint pinned away from its
-    command, or commanded to move but not moving, is not at rest;
+  - with a command (q_d, qd_d): commanded to rest (|qd_d| < standstill_velocity), not stalled
+    (commanded to move while it did not move, until it moves again), and at
+    its commanded position (|q - q_d| <= command_tolerance, which must admit the servo error
+    stiction alone can hold). A joint pinned away from its command, or commanded to move but
+    not moving, is not at rest;
   - without one: resting (|qd_filtered| < standstill_velocity) for at least ``dwell``
     seconds without drifting more than ``position_tolerance`` from where it came to rest
     (a joint pushed while resting starts its rest anew).
@@ -50,9 +52,10 @@ class FlagSettings:
     contact_thresholds: np.ndarray
     margin: np.ndarray                  # widening at rest, already capped by the friction model
     standstill_velocity: float          # [rad/s]
-    position_tolerance: float           # [rad]
+    position_tolerance: float           # [rad] drift from where a joint came to rest (no command)
     dwell: float                        # [s] time at rest before widening (no command)
     hold_time: float                    # [s] a raised flag drops this long after |r| < contact level
+    command_tolerance: float = 5e-3     # [rad] |q - q_d| above it: pinned away from the command
 
     @property
     def widens(self) -> bool:
@@ -78,6 +81,7 @@ class FlagState:
         self.anchor = np.zeros(n)
         self.rest_since = np.zeros(n)
         self.held = np.zeros(n, dtype=bool)
+        self.stalled = np.zeros(n, dtype=bool)
         self.last_above = np.full(n, -np.inf)
         self.widen = np.zeros(n)
 
@@ -86,7 +90,11 @@ class FlagState:
         still = np.abs(qdf) < s.standstill_velocity
         if command is not None:
             q_d, qd_d = command
-            return still & command_rest(q, qd_d, q_d, s.standstill_velocity, s.position_tolerance)
+            with np.errstate(invalid="ignore"):
+                moving_cmd = ~(np.abs(qd_d) < s.standstill_velocity)       # NaN counts as moving
+            self.stalled = (self.stalled | (still & moving_cmd)) & still
+            return still & ~self.stalled & command_rest(q, qd_d, q_d, s.standstill_velocity,
+                                                        s.command_tolerance)
         new = still & (~self.resting | (np.abs(qf - self.anchor) > s.position_tolerance))
         self.anchor = np.where(new, qf, self.anchor)
         self.rest_since = np.where(new, t, self.rest_since)
@@ -115,10 +123,10 @@ class FlagState:
 
     def get_state(self) -> dict:
         return {k: getattr(self, k).tolist() for k in
-                ("resting", "anchor", "rest_since", "held", "last_above", "widen")}
+                ("resting", "anchor", "rest_since", "held", "last_above", "widen", "stalled")}
 
     def set_state(self, d: dict) -> None:
-        for k in ("resting", "held"):
+        for k in ("resting", "held", "stalled"):
             setattr(self, k, np.array(d[k], dtype=bool))
         for k in ("anchor", "rest_since", "last_above", "widen"):
             setattr(self, k, np.array(d[k], dtype=float))
@@ -135,7 +143,11 @@ def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
     still = np.abs(qdf) < s.standstill_velocity
     if command is not None:
         q_d, qd_d = command
-        return still & command_rest(q, qd_d, q_d, s.standstill_velocity, s.position_tolerance)
+        with np.errstate(invalid="ignore"):
+            moving_cmd = ~(np.abs(qd_d) < s.standstill_velocity)
+        # stalled: set where commanded to move while still, reset where the joint moves
+        stalled = _ffill_index(still & moving_cmd) > _ffill_index(~still)
+        return still & ~stalled & command_rest(q, qd_d, q_d, s.standstill_velocity, s.command_tolerance)
     N, n = qf.shape
     since = np.full((N, n), np.inf)
     tol = s.position_tolerance

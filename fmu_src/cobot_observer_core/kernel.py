@@ -49,7 +49,7 @@ class _Cobs(ctypes.Structure):
         [(k, _i32) for k in ("abi", "n", "n_exp", "compensate", "friction_on_raw", "measurement",
                              "widen", "has_force", "has_command", "acknowledge")]
         + [(k, _d) for k in ("band", "filter_tau", "standstill_velocity", "position_tolerance", "dwell",
-                             "hold_time")]
+                             "hold_time", "command_tolerance")]
         + [(k, _p) for k in ("L2", "neg_d", "offset", "scale", "rotor", "K_r", "K", "th", "cth", "ssm",
                              "in_limit", "inp", "cmd", "out_r", "out_tau_f", "out_F", "out_col", "out_col_any",
                              "out_con", "out_con_any", "out_fault", "out_link", "pin_g", "pin_M", "pin_C",
@@ -59,7 +59,8 @@ class _Cobs(ctypes.Structure):
                              "restart_after")]
         + [(k, _p) for k in ("y", "u_prev", "p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered",
                              "qd_filtered", "e", "g", "A", "B", "collision", "contact", "force", "in_prev",
-                             "resting", "held", "anchor", "rest_since", "last_above", "widen_now")]
+                             "resting", "held", "stalled", "anchor", "rest_since", "last_above",
+                             "widen_now")]
     )
 
 
@@ -172,7 +173,7 @@ class CompiledStep:
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered",
                   "e", "g", "A", "B"):
             bind(f, np.zeros(n))
-        for f in ("collision", "contact", "resting", "held"):
+        for f in ("collision", "contact", "resting", "held", "stalled"):
             bind(f, np.zeros(n, dtype=bool))
         bind("force", np.zeros(3))
         bind("in_prev", np.zeros(3 * n))
@@ -199,6 +200,7 @@ class CompiledStep:
         s.compensate = int(o.compensate)
         s.widen = int(o._widen)
         s.position_tolerance, s.dwell, s.hold_time = o.position_tolerance, o.dwell, o.hold_time
+        s.command_tolerance = o.command_tolerance
         s.filter_tau = o.filter.tau
 
     def step(self, t: float, command: bool = False, acknowledge: bool = False) -> int:
@@ -245,7 +247,7 @@ class CompiledStep:
         obs.collision, obs.contact = a["collision"].copy(), a["contact"].copy()
         obs.contact_link = int(s.contact_link)
         fs = obs.flag_state
-        fs.resting, fs.held = a["resting"].copy(), a["held"].copy()
+        fs.resting, fs.held, fs.stalled = a["resting"].copy(), a["held"].copy(), a["stalled"].copy()
         fs.anchor, fs.rest_since = a["anchor"].copy(), a["rest_since"].copy()
         fs.last_above, fs.widen = a["last_above"].copy(), a["widen_now"].copy()
         obs._last_inputs = a["in_prev"].copy() if s.has_prev else None
@@ -269,7 +271,7 @@ class CompiledStep:
         a["collision"][:], a["contact"][:] = obs.collision, obs.contact
         s.contact_link = int(obs.contact_link)
         fs = obs.flag_state
-        a["resting"][:], a["held"][:] = fs.resting, fs.held
+        a["resting"][:], a["held"][:], a["stalled"][:] = fs.resting, fs.held, fs.stalled
         a["anchor"][:], a["rest_since"][:] = fs.anchor, fs.rest_since
         a["last_above"][:], a["widen_now"][:] = fs.last_above, fs.widen
         a["in_prev"][:] = obs._last_inputs if obs._last_inputs is not None else 0.0

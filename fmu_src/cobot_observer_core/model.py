@@ -129,6 +129,7 @@ class ObserverSettings:
     standstill_margin: np.ndarray     # [N*m] per joint, added to thresholds at rest
     standstill_velocity: float
     standstill_position_tolerance: float = 1e-3
+    standstill_command_tolerance: float = 5e-3
     standstill_dwell: float = 0.5
     hold_time: float = 0.5
     tcp_frame: str | None = None
@@ -288,6 +289,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         friction_velocity=str(obs["friction_velocity"]),
         standstill_margin=np.zeros(len(names)), standstill_velocity=float(obs["standstill_velocity"]),
         standstill_position_tolerance=float(obs["standstill_position_tolerance"]),
+        standstill_command_tolerance=float(obs["standstill_command_tolerance"]),
         standstill_dwell=float(obs["standstill_dwell"]), hold_time=float(obs["hold_time"]),
         tcp_frame=obs["tcp_frame"], force_estimate=bool(obs["force_estimate"]))
     lim = [urdf_joints.get(nm) for nm in names]

@@ -94,6 +94,7 @@ class MomentumObserver:
         self.contact_thresholds = s.contact_thresholds.copy()
         self.standstill_velocity = s.standstill_velocity
         self.position_tolerance = s.standstill_position_tolerance
+        self.command_tolerance = s.standstill_command_tolerance
         self.dwell = s.standstill_dwell
         self.hold_time = s.hold_time
         self.static_level = model.static_friction_level()
@@ -148,7 +149,7 @@ class MomentumObserver:
 
     def flag_settings(self) -> FlagSettings:
         return FlagSettings(self.thresholds, self.contact_thresholds, self._margin, self.standstill_velocity,
-                            self.position_tolerance, self.dwell, self.hold_time)
+                            self.position_tolerance, self.dwell, self.hold_time, self.command_tolerance)
 
     # -- time checks (the FMU's numpy path and the compiled path share them) -------------
     def time_check(self, t: float, inputs: np.ndarray) -> str:

@@ -114,6 +114,9 @@ class ObserverFmu:
         self.ptol = T.add("standstill_position_tolerance", "real", "parameter", "tunable", "rad",
                           s.standstill_position_tolerance,
                           "a joint further from its command (or from where it came to rest) is not at rest")
+        self.ctol = T.add("standstill_command_tolerance", "real", "parameter", "tunable", "rad",
+                          s.standstill_command_tolerance,
+                          "with command inputs: a joint further than this from q_d is pinned, not at rest")
         self.dwell = T.add("standstill_dwell", "real", "parameter", "tunable", "s", s.standstill_dwell,
                            "without command inputs: time at rest before the widening applies")
         self.hold = T.add("hold_time", "real", "parameter", "tunable", "s", s.hold_time,
@@ -180,6 +183,7 @@ class ObserverFmu:
         K_r, K, th, cth, ssm = R[self.K_r], R[self.K], R[self.th], R[self.cth], R[self.ssm]
         ftau = float(R[self.ftau])
         timing = {k: float(R[vr]) for k, vr in (("standstill_position_tolerance", self.ptol),
+                                                ("standstill_command_tolerance", self.ctol),
                                                 ("standstill_dwell", self.dwell), ("hold_time", self.hold))}
         for k, v in timing.items():
             if not (np.isfinite(v) and v >= 0):
@@ -198,6 +202,7 @@ class ObserverFmu:
                 o.set_filter_tau(ftau)
         o.thresholds, o.contact_thresholds = th.copy(), cth.copy()
         o.position_tolerance = timing["standstill_position_tolerance"]
+        o.command_tolerance = timing["standstill_command_tolerance"]
         o.dwell, o.hold_time = timing["standstill_dwell"], timing["hold_time"]
         o.standstill_margin = ssm.copy()
         o.compensate = bool(B[self.fcomp])

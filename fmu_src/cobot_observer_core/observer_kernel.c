@@ -36,7 +36,7 @@ enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2, COBS_TIME_FAULT = 3, COBS_RES
 typedef struct {
     int32_t abi, n, n_exp;
     int32_t compensate, friction_on_raw, measurement, widen, has_force, has_command, acknowledge;
-    double band, filter_tau, standstill_velocity, position_tolerance, dwell, hold_time;
+    double band, filter_tau, standstill_velocity, position_tolerance, dwell, hold_time, command_tolerance;
     /* friction basis (CompiledFriction): L2[2][6 + n_exp][n], neg_d[2][n_exp][n] */
     const double *L2, *neg_d;
     const double *offset, *scale, *rotor;
@@ -61,7 +61,7 @@ typedef struct {
     uint8_t *collision, *contact;
     double *force;                             /* 3: F_hat, filled from Python in contact */
     double *in_prev;                           /* 3n: inputs of the last processed sample */
-    uint8_t *resting, *held;                   /* flags.FlagState */
+    uint8_t *resting, *held, *stalled;         /* flags.FlagState */
     double *anchor, *rest_since, *last_above, *widen_now;
 } cobs_t;
 
@@ -255,8 +255,10 @@ int64_t cobs_post(cobs_t *o)
             const int still = fabs(qdf[j]) < o->standstill_velocity;
             int ok;
             if (o->has_command) {
-                ok = still && fabs(o->cmd[n + j]) < o->standstill_velocity
-                     && fabs(o->in[j] - o->cmd[j]) <= o->position_tolerance;
+                const int cmd_rest = fabs(o->cmd[n + j]) < o->standstill_velocity;   /* NaN: moving */
+                o->stalled[j] = (uint8_t)((o->stalled[j] || (still && !cmd_rest)) && still);
+                ok = still && !o->stalled[j] && cmd_rest
+                     && fabs(o->in[j] - o->cmd[j]) <= o->command_tolerance;
             } else {
                 if (still && (!o->resting[j] || fabs(qf[j] - o->anchor[j]) > o->position_tolerance)) {
                     o->anchor[j] = qf[j];

@@ -47,6 +47,8 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
     "standstill_velocity": 0.05,  # [rad/s] below this the margin fades in (linearly to |qd| = 0)
     "standstill_position_tolerance": 0.001,  # [rad] a joint further from its command (or from
                                   # where it came to rest) is not at rest: no widening
+    "standstill_command_tolerance": 0.005,  # [rad] with command inputs: further from q_d = pinned,
+                                  # not at rest (stiction alone holds a servo error below it)
     "standstill_dwell": 0.5,      # [s] without a command, widen only after this long at rest
     "hold_time": 0.5,             # [s] a raised collision flag drops this long after |r| < contact level
     "tcp_frame": None,            # frame for the contact-force estimate; None = last frame of the URDF
@@ -168,7 +170,7 @@ def validate_observer(obs: Any, where: str) -> dict:
             if key != "K_r" and x < 0:
                 raise ModelError(f"{where}: '{key}' must be >= 0, got {x}")
     for key in ("filter_tau", "zero_velocity_band", "standstill_velocity", "standstill_position_tolerance",
-                "standstill_dwell", "hold_time"):
+                "standstill_command_tolerance", "standstill_dwell", "hold_time"):
         x = out[key]
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
             raise ModelError(f"{where}: '{key}' must be a number >= 0, got {x!r}")
