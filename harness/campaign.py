@@ -272,6 +272,7 @@ def run_one(run: dict, plant_fmu: str, observer_fmu: str) -> dict:
     res = run_cosim(Path(plant_fmu), run["plant"], specs, run["step"], run["stop_time"])
     contact = res.plant["contact_force"] > CONTACT_EPS
     out = {"key": run["key"], "contact": contact,
+           "q_filtered": lowpass_offline(res.time, res.plant["q"], run["filter_tau"]),
            "qd_filtered": lowpass_offline(res.time, res.plant["qd"], run["filter_tau"]).astype(np.float32),
            "max_contact_force": float(np.max(res.plant["contact_force"])),
            "max_abs_tau_ext": float(np.max(np.abs(res.plant["tau_ext"]))),
@@ -288,15 +289,30 @@ def save_run(path: Path, result: dict, run: dict) -> None:
     meta = {k: v for k, v in run.items() if k not in ("plant", "observers")}
     meta.update({k: result[k] for k in ("max_contact_force", "max_abs_tau_ext", "faults", "wall_s")})
     np.savez_compressed(tmp, contact=result["contact"], qd_filtered=result["qd_filtered"],
+                        q_filtered=result["q_filtered"],
                         **{f"r_{n}": result[f"r_{n}"] for n in OBSERVERS}, meta=json.dumps(meta))
     os.replace(tmp, path)
 
 
-def load_run(path: Path) -> dict:
+def load_run(path: Path, model=None, step: float | None = None) -> dict:
+    """A run file; with ``model``: plus ``rest_weight`` (N, n), where the observer widens at rest
+    (flags.py: the standstill weight where the joint rests by its rules, no command inputs)."""
     with np.load(path) as z:
         d = {k: z[k] for k in z.files if k != "meta"}
         d["meta"] = json.loads(str(z["meta"]))
+    if model is not None:
+        d["rest_weight"] = rest_weight(model, np.arange(len(d["contact"])) * step,
+                                       d["q_filtered"], d["qd_filtered"].astype(float))
     return d
+
+
+def rest_weight(model, t, qf, qdf) -> np.ndarray:
+    """The observer's standstill weight over a run, without command inputs (flags.py)."""
+    from cobot_observer_core import MomentumObserver
+    from cobot_observer_core.flags import rest_ok_offline, standstill_weight
+    fs = MomentumObserver(model).flag_settings()
+    w = standstill_weight(qdf, fs.standstill_velocity)
+    return np.where(rest_ok_offline(fs, t, qf, qdf, None), w, 0.0)
 
 
 # -- execution -------------------------------------------------------------------------------------
@@ -382,11 +398,11 @@ def run_statistics(d: dict, cal: dict[str, Calibration], step: float, settle: fl
     _, det, quiet = regions(t, contact, settle)
     k0 = _first(contact)
     onset = t[k0] if k0 is not None else None
-    qdf = d["qd_filtered"].astype(float)
+    w = d["rest_weight"] if "rest_weight" in d else np.zeros_like(d["qd_filtered"], dtype=float)
     out = {}
     for name in OBSERVERS:
         r = np.abs(d[f"r_{name}"].astype(float))
-        rho = (r / cal[name].effective(qdf)).max(axis=1)
+        rho = (r / cal[name].effective(w)).max(axis=1)
         rmax = r.max(axis=1)
         pre = float(rho[k0 - 1]) if k0 else 0.0
         pre_u = float(rmax[k0 - 1]) if k0 else 0.0
@@ -450,13 +466,14 @@ def derive(sp: dict, runs: list[dict], runs_dir: Path, params_in: Params) -> dic
     for name in OBSERVERS:
         pairs = []
         for r in free_cal:
-            d = load_run(runs_dir / f"{r['key']}.npz")
-            pairs.append((d[f"r_{name}"].astype(float), d["qd_filtered"].astype(float)))
+            d = load_run(runs_dir / f"{r['key']}.npz", model, r["step"])
+            pairs.append((d[f"r_{name}"].astype(float), d["rest_weight"]))
         cal[name] = calibrate_residuals(pairs, model.joint_names, c["margin"], v_s, c["rest_weight"],
-                                        [f"campaign run {r['key']}" for r in free_cal])
+                                        [f"campaign run {r['key']}" for r in free_cal],
+                                        cap=model.static_friction_level())
     stats, meta = [], []
     for r in present:
-        d = load_run(runs_dir / f"{r['key']}.npz")
+        d = load_run(runs_dir / f"{r['key']}.npz", model, r["step"])
         stats.append(run_statistics(d, cal, r["step"], sp["_settle"]))
         meta.append({**{k: r[k] for k in ("key", "kind", "split", "trajectory", "noise_seed", "link", "point",
                                           "direction", "force", "force_start", "force_duration")},

@@ -132,8 +132,8 @@ def test_truth_scales_friction_but_not_its_shape(tmp_path):
 
 def test_run_statistics_roc_and_min_force_on_known_signals():
     n, N, h = 2, 1000, 0.001
-    cal = calibrate_residuals([(np.full((10, n), 1.0), np.full((10, n), 1.0))], ["a", "b"], margin=1.0,
-                              standstill_velocity=0.05)                    # threshold 1.0, no widening
+    cal = calibrate_residuals([(np.full((10, n), 1.0), np.zeros((10, n)))], ["a", "b"], margin=1.0,
+                              standstill_velocity=0.05)   # rest weight 0 (moving): threshold 1.0, no widening
     contact = np.zeros(N, bool)
     contact[400:500] = True
     r = np.zeros((N, n))

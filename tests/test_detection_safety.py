@@ -281,3 +281,113 @@ def test_two_observers_of_one_model_in_two_threads_equal_sequential():
         x.join()
     for a, b in zip(seq, par):
         assert np.array_equal(a, b[0])
+
+
+# -- the FMU: time, fixed parameters, dependencies, command inputs ----------------------------------
+@pytest.fixture(scope="module")
+def observer_fmu(tmp_path_factory):
+    from cobot_observer.build import build_fmu, model_files
+    return build_fmu("observer", *model_files("cobot6r"), tmp_path_factory.mktemp("obs"), "cobot6r")
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_fmu_clock_restart_is_a_fault_then_recovers_and_sees_the_contact(observer_fmu, compiled):
+    """A master restarts its time without restoring a state: the step is a fault (flags asserted,
+    warning logged), the observer restarts at the next later sample, and a 20 N·m contact after
+    the restart is flagged. A repeated time stamp with other inputs is a fault too."""
+    from cobot_observer.build import model_files
+    from test_fmu_lifecycle import Instance
+    m = load_model(*model_files("cobot6r"))
+    inst = Instance(observer_fmu, f"clock{int(compiled)}")
+    inst.init({"compiled_kernel": compiled})
+    ivr = inst.vrs("q") + inst.vrs("qd") + inst.vrs("tau")
+    fault_vr, col_vr = inst.vrs("fault"), inst.vrs("collision")
+    q = Q0.copy()
+    G = m.dynamics.gravity(q)
+    times = list(np.arange(150) * 1e-3) + list(np.arange(400) * 1e-3)      # restart at row 150
+    times.insert(60, times[59])                                                # a repeated time
+    faults, flags = [], []
+    for k, t in enumerate(times):
+        tau = G.copy()
+        if k >= 300:
+            tau[1] -= 20.0
+        if k == 60:
+            tau[0] += 0.5                                                      # other inputs
+        inst.fmu.setReal(ivr, list(q) + [0.0] * m.n + list(tau))
+        inst.fmu.doStep(currentCommunicationPoint=float(t), communicationStepSize=1e-3)
+        faults.append(inst.fmu.getBoolean(fault_vr)[0])
+        flags.append(inst.fmu.getBoolean(col_vr)[0])
+    log = inst.messages(1)
+    inst.close()
+    assert [k for k, f in enumerate(faults) if f] == [60, 151]
+    assert flags[60] and flags[151]                       # fail-safe on the faulty samples
+    assert not any(flags[152:300])                        # restarted cleanly, no contact yet
+    assert all(flags[420:])                               # the contact after the restart is seen
+    assert "time" in log and "backwards" in log or "does not advance" in log
+
+
+def test_fmu_fixed_parameter_after_init_is_refused_and_reads_back_the_value_in_use(observer_fmu):
+    from test_fmu_lifecycle import Instance
+    inst = Instance(observer_fmu, "fixed")
+    inst.init({})
+    vr = inst.vrs("K_r")[:1]
+    inst.fmu.setReal(vr, [50.0])                          # no fmi2Fatal (pythonfmu), refused
+    assert inst.fmu.getReal(vr) == [25.0]
+    inst.fmu.setReal(inst.vrs("threshold")[:1], [3.0])    # a tunable one is taken
+    assert inst.fmu.getReal(inst.vrs("threshold")[:1]) == [3.0]
+    inst.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+    errors = [msg for s, msg in inst.log if s >= 3]
+    inst.close()
+    assert any("K_r[1]" in msg and "fixed" in msg for msg in errors)
+
+
+def test_model_description_declares_no_direct_feedthrough(observer_fmu):
+    from fmpy import read_model_description
+    md = read_model_description(str(observer_fmu))
+    assert md.outputs and all(u.dependencies == [] for u in md.outputs)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_fmu_with_command_inputs_equals_offline_and_acknowledge_releases(models, moving, tmp_path, compiled):
+    """The moving clamp through the FMU with q_d/qd_d connected: the same flags as the offline
+    path (compiled and numpy steps); acknowledge releases a latched flag the residual no longer
+    raises."""
+    from cobot_observer.build import build_fmu
+    from test_fmu_lifecycle import Instance
+    _, obs_model = models
+    t, q, qd, tau, q_d, qd_d, F = moving
+    import json
+    pfile = tmp_path / "obs.json"
+    pfile.write_text(json.dumps(_params(False)))
+    fmu = build_fmu("observer", URDF, pfile, tmp_path, "clamp")
+    off = run_offline(obs_model, t, q, qd, tau, q_d=q_d, qd_d=qd_d)
+    inst = Instance(fmu, f"cmd{int(compiled)}")
+    inst.init({"compiled_kernel": compiled, "command_inputs": True})
+    ivr = inst.vrs("q") + inst.vrs("qd") + inst.vrs("tau") + inst.vrs("q_d") + inst.vrs("qd_d")
+    cvr, rvr, ack = [inst.vars["collision[1]"].valueReference], inst.vrs("r"), inst.vrs("acknowledge")
+    cols, rs = [], []
+    for k in range(len(t)):
+        inst.fmu.setReal(ivr, list(np.concatenate([q[k], qd[k], tau[k], q_d[k], qd_d[k]])))
+        inst.fmu.doStep(currentCommunicationPoint=float(t[k]), communicationStepSize=1e-3)
+        cols.append(inst.fmu.getBoolean(cvr)[0])
+        rs.append(inst.fmu.getReal(rvr))
+    np.testing.assert_allclose(np.array(rs), off.r, atol=1e-9)
+    assert cols == list(off.collision[:, 0])
+    # after the run: the residual stays at the clamp; pretend it fell below the threshold but above
+    # the contact level: the flag holds until acknowledged
+    x = np.concatenate([q[-1], qd[-1], tau[-1], q_d[-1], qd_d[-1]])
+    G = obs_model.dynamics.gravity(q[-1])
+    x[2 * obs_model.n:3 * obs_model.n] = G
+    x[2 * obs_model.n] += 5.0 / 0.95 * np.sign(off.r[-1, 0])     # |r| -> 5 N·m: held, not raised
+    tk = t[-1]
+    for _ in range(400):
+        tk += 1e-3
+        inst.fmu.setReal(ivr, list(x))
+        inst.fmu.doStep(currentCommunicationPoint=float(tk), communicationStepSize=1e-3)
+    held = inst.fmu.getBoolean(cvr)[0]
+    inst.fmu.setBoolean(ack, [True])
+    tk += 1e-3
+    inst.fmu.doStep(currentCommunicationPoint=float(tk), communicationStepSize=1e-3)
+    released = not inst.fmu.getBoolean(cvr)[0]
+    inst.close()
+    assert held and released

@@ -24,8 +24,10 @@ at rest, per joint, is ``threshold + min(standstill_margin, static friction)``
 (documentation/index.html in the FMU lists it).
 
 Parameters of variability "fixed" (K_r, K, filter_tau, compiled_kernel,
-command_inputs) cannot change after initialisation: setting one is an error
-(fmi2Error, logged), never silently ignored.
+command_inputs) cannot change after initialisation: setting one is refused with
+an error-level log message and the value stays the one in use (it reads back so),
+never accepted and silently ignored. (pythonfmu 0.7 turns any exception in
+fmi2SetReal into fmi2Fatal, so the status itself cannot say fmi2Error.)
 
 Speed: the step runs compiled (``kernel.CompiledStep``, the library built into
 ``resources/kernel/`` by ``cobot-observer build``) unless the parameter
@@ -215,26 +217,29 @@ class ObserverFmu:
             self._inputs[:] = values
             return
         idx = self.table.indices(vrs)
-        self._refuse_fixed(idx)
-        self.table.reals[idx] = values
+        keep = self._refuse_fixed(idx)
+        self.table.reals[idx[keep]] = np.asarray(values, dtype=float)[keep]
         if idx.size and idx.max() >= self._first_param:
             self._dirty = True
 
     def set_boolean(self, vrs, values) -> None:
         idx = self.table.indices(vrs)
-        self._refuse_fixed(idx)
-        self.table.bools[idx] = values
+        keep = self._refuse_fixed(idx)
+        self.table.bools[idx[keep]] = np.asarray(values, dtype=bool)[keep]
         if not (idx.size == 1 and idx[0] == self.ack):    # the acknowledge input is read per step
             self._dirty = True
 
-    def _refuse_fixed(self, idx: np.ndarray) -> None:
-        """A fixed parameter set after initialisation: an error (the master gets fmi2Error)."""
-        if self._initialized and idx.size and np.isin(idx, self._fixed).any():
-            names = [self.table.info[i].name for i in idx if i in self._fixed]
-            msg = (f"parameter(s) {', '.join(names)} are fixed: they cannot change after "
-                   f"initialisation (value not set)")
-            self.slave.log(msg, _status("error"))
-            raise ValueError(msg)
+    def _refuse_fixed(self, idx: np.ndarray) -> np.ndarray:
+        """Mask of the values that may be set: a fixed parameter after initialisation is refused
+        with an error-level message (its value stays the one in use)."""
+        if not (self._initialized and idx.size):
+            return np.ones(idx.size, dtype=bool)
+        fixed = np.isin(idx, self._fixed)
+        if fixed.any():
+            names = [self.table.info[i].name for i in idx[fixed]]
+            self.slave.log(f"parameter(s) {', '.join(names)} are fixed: they cannot change after "
+                           f"initialisation; value not set (still the one in use)", _status("error"))
+        return ~fixed
 
     def do_step(self, t: float, h: float) -> bool:
         if not h > 0.0:
