@@ -170,6 +170,9 @@ def build_fmu(kind: str, urdf: str | Path, params: str | Path | None, out_dir: s
                                  canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             if not _complete(partial, identifier):
                 raise ModelError(f"building {identifier}: the FMU has no shared library for this platform")
+            if kind == "observer":
+                with zipfile.ZipFile(partial, "a") as z:
+                    z.writestr("documentation/index.html", observer_documentation(model, identifier))
             partial.replace(dest)
         finally:
             for mod in [m for m in sys.modules if m == module or m.startswith(module + "_core")]:
@@ -178,6 +181,36 @@ def build_fmu(kind: str, urdf: str | Path, params: str | Path | None, out_dir: s
                 sys.path.remove(str(tmp))
             partial.unlink(missing_ok=True)
     return dest
+
+
+def observer_documentation(model, identifier: str) -> str:
+    """The FMU's documentation/index.html: detection at rest and the blind zone per joint."""
+    from html import escape
+
+    from cobot_observer_core import MomentumObserver
+    from cobot_observer_core.flags import blind_zone_at_rest
+    obs = MomentumObserver(model)
+    s = model.settings
+    blind = blind_zone_at_rest(obs.thresholds, obs._margin)
+    rows = "".join(f"<tr><td>{escape(j)}</td><td>{obs.thresholds[i]:.3f}</td><td>{obs._margin[i]:.3f}</td>"
+                   f"<td>{blind[i]:.3f}</td></tr>" for i, j in enumerate(model.joint_names))
+    return f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>{escape(identifier)}</title></head><body>
+<h1>{escape(identifier)}: detection at rest</h1>
+<p>Collision flags latch: once raised they stay raised while |r| is above the contact threshold and
+{s.hold_time:g} s after (parameter hold_time), or until the input <code>acknowledge</code>.</p>
+<p>With <code>command_inputs</code> true and <code>q_d</code>, <code>qd_d</code> connected, a joint's
+threshold is widened only while it is commanded to rest, not stalled, and within
+{s.standstill_command_tolerance:g} rad of its command. Without them, only after
+{s.standstill_dwell:g} s at rest without drifting more than {s.standstill_position_tolerance:g} rad.
+The widening never exceeds the model's static friction level.</p>
+<p><b>Blind zone at rest</b> (no command inputs, after the dwell): a residual up to
+threshold + widening is not flagged on a resting joint; a clamp that neither moves the joint by the
+position tolerance nor exceeds this level goes unseen. With command inputs the same holds only for a
+clamp whose servo error stays within the command tolerance.</p>
+<table border="1"><tr><th>joint</th><th>threshold [N·m]</th><th>widening at rest [N·m]</th>
+<th>blind zone at rest [N·m]</th></tr>{rows}</table>
+</body></html>
+"""
 
 
 def _complete(fmu: Path, identifier: str) -> bool:

@@ -68,6 +68,11 @@ def observe(urdf, params, recording, out_dir, plot: bool = True) -> dict:
     summary = summarize(model, res)
     summary["recording"] = str(recording)
     summary["command_inputs"] = rec.command is not None     # q_d/qd_d decide where joints rest
+    summary["fault_samples"] = int(np.count_nonzero(res.fault))   # time not advancing (flags asserted)
+    from cobot_observer_core import MomentumObserver
+    from cobot_observer_core.flags import blind_zone_at_rest
+    o = MomentumObserver(model)
+    summary["blind_zone_at_rest"] = dict(zip(model.joint_names, blind_zone_at_rest(o.thresholds, o._margin).tolist()))
     with staged_output(out_dir) as stage:
         write_csv(stage / "residual.csv", residual_columns(res, model.n))
         write_json(stage / "summary.json", summary)

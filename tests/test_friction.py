@@ -40,7 +40,9 @@ def test_coulomb_viscous_and_symmetric_params():
     got = fx.EFFECTS["coulomb_friction"].torque(0.0, qd, {"fc": 2.0}, 0.01) \
         + fx.EFFECTS["viscous_friction"].torque(0.0, qd, {"fv": 0.5}, 0.01)
     np.testing.assert_allclose(got, fr.coulomb_viscous(qd, 2.0, 0.5, 0.01))
-    np.testing.assert_allclose(got, [-2.5, -1.0025, 0.0, 1.0025, 2.5])
+    # inside the zero-velocity band both branches fade to 0 at rest, viscous included:
+    # (fc + fv |qd|) * qd/band at |qd| = band/2 -> 0.5 * (2 + 0.5 * 0.005)
+    np.testing.assert_allclose(got, [-2.5, -1.00125, 0.0, 1.00125, 2.5])
 
 
 def test_regressor_reproduces_linear_part():

@@ -30,6 +30,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+#: [s] slack of the hold and dwell comparisons: hosts pass communication points that differ from
+#: a recording's time stamps by rounding (t = k h summed, or from integer nanoseconds), and a
+#: sample that falls exactly on a hold or dwell boundary must be decided the same everywhere
+TIME_EPS = 1e-9
+
+
 def standstill_weight(qd, standstill_velocity: float) -> np.ndarray:
     """Weight of the standstill widening: 1 at rest, 0 above standstill_velocity, linear between.
 
@@ -60,6 +66,12 @@ class FlagSettings:
     @property
     def widens(self) -> bool:
         return bool(self.standstill_velocity > 0 and np.any(self.margin))
+
+
+def blind_zone_at_rest(thresholds, margin) -> np.ndarray:
+    """Per joint, the largest |r| a joint resting by the no-command rule (after the dwell, not
+    pushed beyond the position tolerance) may carry unflagged: threshold + capped margin [N*m]."""
+    return np.asarray(thresholds, dtype=float) + np.asarray(margin, dtype=float)
 
 
 def command_rest(q, qd_d, q_d, standstill_velocity: float, tol: float) -> np.ndarray:
@@ -99,7 +111,7 @@ class FlagState:
         self.anchor = np.where(new, qf, self.anchor)
         self.rest_since = np.where(new, t, self.rest_since)
         self.resting = still
-        return still & (t - self.rest_since >= s.dwell)
+        return still & (t - self.rest_since >= s.dwell - TIME_EPS)
 
     def update(self, s: FlagSettings, t: float, r, qf, qdf, q, command=None, acknowledge: bool = False):
         """(collision, contact) for the residual r of the sample at time t."""
@@ -118,7 +130,7 @@ class FlagState:
         if acknowledge:
             self.held = raw
         else:
-            self.held = raw | (self.held & (above | (t - self.last_above < s.hold_time)))
+            self.held = raw | (self.held & (above | (t - self.last_above < s.hold_time - TIME_EPS)))
         return self.held.copy(), contact
 
     def get_state(self) -> dict:
@@ -163,7 +175,7 @@ def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
                 b = e if out.size == 0 else a + int(out[0])
                 since[a:b, j] = t[a]
                 a = b
-    return still & (t[:, None] - since >= s.dwell)
+    return still & (t[:, None] - since >= s.dwell - TIME_EPS)
 
 
 def latch_offline(s: FlagSettings, t, a, raw) -> np.ndarray:
@@ -172,7 +184,7 @@ def latch_offline(s: FlagSettings, t, a, raw) -> np.ndarray:
     above = raw | (a > s.contact_thresholds)
     li = _ffill_index(above)
     last_above = np.where(li >= 0, t[np.maximum(li, 0)], -np.inf)
-    cont = above | (t[:, None] - last_above < s.hold_time)
+    cont = above | (t[:, None] - last_above < s.hold_time - TIME_EPS)
     prev = np.concatenate([np.zeros((1, cont.shape[1]), bool), cont[:-1]])
     run_start = _ffill_index(cont & ~prev)
     return cont & (_ffill_index(raw) >= run_start) & (run_start >= 0)

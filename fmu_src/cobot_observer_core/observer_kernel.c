@@ -30,6 +30,7 @@
 #define COBS_ABI 2
 #define N_BASIS 6            /* effects.BASIS: qd, 1, sin q, cos q, sin 2q, cos 2q */
 #define STEP_RTOL 1e-9       /* filters.STEP_RTOL */
+#define TIME_EPS 1e-9        /* flags.TIME_EPS */
 
 enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2, COBS_TIME_FAULT = 3, COBS_RESTART = 4 };
 
@@ -265,7 +266,7 @@ int64_t cobs_post(cobs_t *o)
                     o->rest_since[j] = t;
                 }
                 o->resting[j] = (uint8_t)still;
-                ok = still && t - o->rest_since[j] >= o->dwell;
+                ok = still && t - o->rest_since[j] >= o->dwell - TIME_EPS;
             }
             double w = fabs(qdf[j]);
             w *= -1.0 / o->standstill_velocity;
@@ -282,7 +283,7 @@ int64_t cobs_post(cobs_t *o)
         if (o->acknowledge)
             o->held[j] = (uint8_t)raw;
         else
-            o->held[j] = (uint8_t)(raw || (o->held[j] && (above || o->t_cur - o->last_above[j] < o->hold_time)));
+            o->held[j] = (uint8_t)(raw || (o->held[j] && (above || o->t_cur - o->last_above[j] < o->hold_time - TIME_EPS)));
         o->collision[j] = o->held[j];
         if (o->contact[j])
             link = j + 1;
