@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from cobot_observer.bench import QUICK, build_trivial_fmu
+from cobot_observer.bench.run import QUICK, build_trivial_fmu
 from cobot_observer.cli import main
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from arms import planar_2r_urdf
-from cobot_observer.calibrate import (
+from cobot_observer.detection.calibrate import (
     BurstSettings,
     calibrate_residuals,
     match_bursts,

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from cobot_observer.calibrate import calibrate_residuals
-from cobot_observer.campaign import (
+from cobot_observer.detection.calibrate import calibrate_residuals
+from cobot_observer.detection.campaign import (
     OBSERVERS,
     load_campaign,
     min_detectable_force,
@@ -165,7 +165,7 @@ def test_run_statistics_roc_and_min_force_on_known_signals():
 
 def test_committed_specs_expand():
     from cobot_observer.build import REPO
-    from cobot_observer.campaign import expand
+    from cobot_observer.detection.campaign import expand
     for name, runs, free in (("campaign_small.json", 18, 2), ("campaign_full.json", 504, 24)):
         sp = load_campaign(REPO / "models" / "scenarios" / name)
         rs = expand(sp, ("plant", "observer"))

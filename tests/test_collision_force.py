@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from cobot_observer.build import build_fmu, model_files
-from cobot_observer.collision_force import Run, plan, run_sweep, write_outputs
+from cobot_observer.detection.collision_force import Run, plan, run_sweep, write_outputs
 from cobot_observer.cosim import ObserverSpec, run_cosim
 from cobot_observer_core import load_model
 

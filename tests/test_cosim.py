@@ -4,8 +4,8 @@ import pytest
 
 from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim import ObserverSpec, run_cosim
-from cobot_observer.fmu_host import FmuInstance
-from cobot_observer.scenarios import REPO, run_scenario
+from cobot_observer.cosim.fmu_host import FmuInstance
+from cobot_observer.cosim.scenarios import REPO, run_scenario
 from cobot_observer_core import load_model
 from cobot_observer_core.plant import P2P, Trajectory
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cli import main
-from cobot_observer.diagnose import diagnose
-from cobot_observer.fmu_host import FmuInstance
+from cobot_observer.diagnosis import diagnose
+from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.recording import recording_columns, write_csv
 from cobot_observer_core import load_model
 from conftest import shared

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cobot_observer.build import build_fmu, model_files
-from cobot_observer.fmu_host import _capturing_callbacks
+from cobot_observer.cosim.fmu_host import _capturing_callbacks
 from cobot_observer.recording import recording_columns, write_csv
 from cobot_observer_core import ModelError, load_model, run_offline
 from fmpy import extract, read_model_description
@@ -432,7 +432,7 @@ def test_fmpy_simulate_with_bad_input_rows_reaches_the_stop_time(fmus, tmp_path)
     write_csv(rec, recording_columns(t, q, qd, tau))
     out = tmp_path / "out.csv"
     stop = t[-1] + DT
-    from cobot_observer.fmpy_cli import simulate_cli
+    from cobot_observer.hosts.fmpy_cli import simulate_cli
     run = simulate_cli(fmus["observer"], out, ["--input-file", str(rec), "--output-interval", str(DT),
                                                "--stop-time", str(stop)], timeout=300)
     assert run.ok, (run.returncode, run.stderr[-500:])    # exit 0, or the documented exit-time abort

@@ -69,7 +69,7 @@ def test_fmpy_simulate_equals_offline_api(observer_fmu, tmp_path):
     cols["note"] = np.zeros(N)  # extra columns are ignored
     write_csv(rec, cols)
     out = tmp_path / "out.csv"
-    from cobot_observer.fmpy_cli import simulate_cli
+    from cobot_observer.hosts.fmpy_cli import simulate_cli
     run = simulate_cli(fmu, out, ["--input-file", str(rec), "--output-interval", str(dt),
                                   "--stop-time", str(t[-1] + dt)])
     assert run.ok, (run.returncode, run.stderr[-500:])    # exit 0, or the documented exit-time abort
@@ -89,7 +89,7 @@ def test_fmpy_simulate_equals_offline_api(observer_fmu, tmp_path):
 def test_two_models_in_one_process_do_not_clash(tmp_path):
     """Observer FMUs of two models (each with its own copy of the core) side by side."""
     from cobot_observer.build import model_files
-    from cobot_observer.fmu_host import FmuInstance
+    from cobot_observer.cosim.fmu_host import FmuInstance
     fmus = {name: build_fmu("observer", *model_files(name), tmp_path, name) for name in ("cobot6r", "iiwa14")}
     inst = {name: FmuInstance(f, name) for name, f in fmus.items()}
     try:

@@ -34,7 +34,7 @@ def test_ur10e_observe_flags_pushes(tmp_path, capsys):
 
 
 def test_prefilter_study_quick(tmp_path):
-    from cobot_observer.prefilter_study import run_study, write_study
+    from cobot_observer.studies.prefilter import run_study, write_study
     rows = run_study(rates=(200.0,), taus=(0.0, 0.05), stop_time=6.0, progress=False)
     write_study(tmp_path, rows)
     assert len(rows) == 4 and (tmp_path / "prefilter.png").is_file()

@@ -12,8 +12,8 @@ import sys
 import numpy as np
 import pytest
 from cobot_observer.identify import identify
-from cobot_observer.identify_data import Settings, lowpass, zero_phase_lowpass
-from cobot_observer.identify_plant import coefficient_errors
+from cobot_observer.identify.data import Settings, lowpass, zero_phase_lowpass
+from cobot_observer.identify.plant import coefficient_errors
 from cobot_observer.recording import recording_columns, write_csv
 from cobot_observer_core import load_model
 from cobot_observer_core.filters import lowpass_offline
@@ -280,7 +280,7 @@ CI_JOINTS = (1, 2, 3)     # 0-based: j2 (gravity-loaded), j3 (strongest angle pa
 
 @pytest.fixture(scope="module")
 def proof(tmp_path_factory):
-    from cobot_observer.identify_proof import run_proof
+    from cobot_observer.identify.proof import run_proof
     out = tmp_path_factory.mktemp("plant_proof")
     return out, run_proof(out / "proof", joints=CI_JOINTS, short=True, progress=False,
                           work_dir=out / "work")
@@ -323,7 +323,7 @@ def test_plant_identified_compensation_cuts_collision_free_residual_5x(proof):
 
 def test_identified_file_builds_the_fmus_and_drives_the_plant(proof, tmp_path):
     from cobot_observer.build import build_fmu, model_files
-    from cobot_observer.identify_plant import run_plant
+    from cobot_observer.identify.plant import run_plant
     out, _ = proof
     urdf, _ = model_files("cobot6r")
     ident = out / "proof" / "noisy" / "friction.json"

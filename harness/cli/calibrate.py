@@ -1,0 +1,138 @@
+"""``cobot-observer calibrate --urdf U [--params P] RECORDING... --out PARAMS``.
+
+Per-joint thresholds (and the standstill widening) from collision-free recordings,
+written into a copy of the parameter file. ``--held-out`` / ``--pushes`` recordings
+check the result (free motion must stay quiet; every torque burst of an arm
+holding a pose must be flagged) and, with ``--report DIR``, go into a report with plots.
+"""
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+
+def _same(a, b) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:
+        return False
+
+
+def _command_line(a) -> str:
+    """The command as it would be typed (for the report)."""
+    q = shlex.quote
+    parts = ["cobot-observer calibrate", "--urdf", q(str(a.urdf))]
+    if a.params:
+        parts += ["--params", q(a.params)]
+    parts += [q(r) for r in a.recordings]
+    for flag, vals in (("--held-out", a.held_out), ("--pushes", a.pushes)):
+        for v in vals or []:
+            parts += [flag, q(v)]
+    parts += ["--margin", f"{a.margin:g}", "--rest-weight", f"{a.rest_weight:g}"]
+    if a.standstill_velocity is not None:
+        parts += ["--standstill-velocity", f"{a.standstill_velocity:g}"]
+    parts += ["--out", q(str(a.out)), "--report", q(str(a.report))]
+    return " ".join(parts)
+
+
+def _cmd_calibrate(a) -> int:
+    from cobot_observer_core import load_model
+    from cobot_observer_core.params import save_params
+
+    from ..detection import calibrate as C
+    from ..errors import UserError
+    from ..outputs import staged_output, write_json
+
+    out = Path(a.out)
+    if out.suffix.lower() != ".json":
+        raise UserError(f"--out {out}: the calibrated parameter file is written as JSON; give a .json path")
+    inputs = list(a.recordings) + list(a.held_out or []) + list(a.pushes or [])
+    if a.params is not None:
+        inputs.append(a.params)
+    for f in inputs:
+        if _same(f, out):
+            raise UserError(f"--out {out} is one of the inputs; write the calibrated copy elsewhere")
+    if out.is_dir():
+        raise UserError(f"--out {out} is a folder; give the path of the parameter file to write")
+    if a.report and Path(a.report).exists() and not Path(a.report).is_dir():
+        raise UserError(f"--report {a.report} exists and is not a folder")
+    params, model = C.load_inputs(a.urdf, a.params)
+    if a.standstill_velocity is not None:
+        if not a.standstill_velocity > 0:
+            raise UserError(f"--standstill-velocity must be > 0, got {a.standstill_velocity}")
+        params.observer["standstill_velocity"] = a.standstill_velocity
+        model = load_model(a.urdf, params)
+    cal, cal_obs = C.calibrate_recordings(model, a.recordings, a.margin, a.rest_weight)
+    new = C.calibrated_params(params, cal)
+    model_cal = load_model(a.urdf, new)
+    cal_check = C.validate(model_cal, C.observe_all(model_cal, a.recordings, "check"), None)
+    held_obs = C.observe_all(model_cal, a.held_out or [], "held-out")
+    held = C.validate(model_cal, held_obs, None)
+    bursts = C.BurstSettings()
+    push_obs = C.observe_all(model_cal, a.pushes or [], "pushes")
+    pushes = C.validate(model_cal, push_obs, bursts)
+
+    if a.report:
+        command = _command_line(a)
+        sens = C.margin_sensitivity(model, cal_obs, held_obs, push_obs, a.rest_weight, bursts)
+        with staged_output(a.report) as stage:
+            write_json(stage / "calibration.json", {
+                "command": command, "urdf": str(a.urdf), "params": a.params, "out": str(out),
+                "calibration": cal.to_dict(), "calibration_check": cal_check, "held_out": held,
+                "pushes": pushes, "burst_settings": bursts.__dict__, "margin_sensitivity": sens,
+                "model_static_friction_level": model.static_friction_level().tolist()})
+            times = [o.result.time for o in cal_obs]
+            (stage / "report.md").write_text(C.report_markdown(command, model, cal, cal_check, held, pushes,
+                                                               sens, bursts, times))
+            C.plot_peaks(stage / "calibration_peaks.png", cal, cal_obs)
+            names = model.joint_names
+            for o in held_obs:
+                C.plot_recording(stage / f"held_out_{Path(o.name).stem}.png", o, names,
+                                 f"{o.name} (held out): residual and calibrated threshold")
+            for o, p in zip(push_obs, pushes):
+                C.plot_recording(stage / f"pushes_{Path(o.name).stem}.png", o, names,
+                                 f"{o.name}: residual, calibrated threshold, torque bursts", p["bursts"])
+            save_params(new, out)
+    else:
+        save_params(new, out)
+
+    th, ssm = cal.thresholds, cal.standstill_margin
+    print("joint: threshold moving / at rest [N·m]")
+    for j, name in enumerate(cal.joints):
+        print(f"  {name}: {th[j]:.3f} / {th[j] + ssm[j]:.3f} (standstill_margin {ssm[j]:.3f}; "
+              f"peak |r| moving {cal.peak_moving[j]:.3f}, at rest {cal.peak_rest[j]:.3f})")
+    for w in cal.warnings:
+        print(f"cobot-observer: warning: {w}", file=sys.stderr)
+    bad = [c["recording"] for c in cal_check if c["events"]]
+    if bad:   # cannot happen with margin >= 1 unless the code is wrong: say so loudly
+        print(f"cobot-observer: warning: calibration recordings not quiet: {bad}", file=sys.stderr)
+    for h in held:
+        verdict = "quiet" if h["quiet"] else "ALARM"
+        print(f"held-out {h['recording']}: {len(h['events'])} alarm event(s) -> {verdict}")
+    for p in pushes:
+        n_f = sum(b["flagged"] for b in p["bursts"])
+        print(f"pushes {p['recording']}: {n_f}/{len(p['bursts'])} torque bursts flagged, "
+              f"{len(p['unmatched_events'])} event(s) outside bursts")
+    print(f"wrote {out}" + (f" and {a.report}/report.md, calibration.json, plots" if a.report else ""))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="per-joint collision thresholds from collision-free recordings")
+    p.add_argument("--urdf", required=True, help="robot URDF (revolute joints)")
+    p.add_argument("--params", help="parameter file to start from (never modified)")
+    p.add_argument("recordings", nargs="+", metavar="RECORDING", help="collision-free recording CSVs")
+    p.add_argument("--out", required=True, help="calibrated parameter file to write (.json; a copy)")
+    p.add_argument("--margin", type=float, default=1.2,
+                   help="factor on the collision-free peak residual (>= 1, default 1.2)")
+    p.add_argument("--rest-weight", type=float, default=0.5,
+                   help="samples with 1 - |qd_f|/standstill_velocity >= this count as at rest (default 0.5)")
+    p.add_argument("--standstill-velocity", type=float,
+                   help="override the parameter file's standstill_velocity [rad/s]")
+    p.add_argument("--held-out", action="append", metavar="RECORDING",
+                   help="collision-free recording not used for calibration: must stay quiet (repeatable)")
+    p.add_argument("--pushes", action="append", metavar="RECORDING",
+                   help="arm holding a pose while pushed: every torque burst must be flagged (repeatable)")
+    p.add_argument("--report", metavar="DIR", help="write report.md, calibration.json and plots here")
+    p.set_defaults(func=_cmd_calibrate)

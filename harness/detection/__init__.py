@@ -1,0 +1,13 @@
+"""Collision detection with the observer: offline runs, thresholds, campaigns, collision force.
+
+observe.py          the observer over a recording -> residual.csv, summary.json (``observe``)
+calibrate.py        per-joint thresholds from collision-free recordings (``calibrate``)
+campaign.py         many co-simulations on Dask: thresholds, ROC, minimum force (``campaign``)
+collision_force.py  the paper's Table 3: peak contact force vs TCP speed (``collision-force``)
+"""
+from .calibrate import calibrate_recordings
+from .campaign import run_campaign
+from .collision_force import run_sweep
+from .observe import observe
+
+__all__ = ["calibrate_recordings", "observe", "run_campaign", "run_sweep"]

@@ -1,0 +1,141 @@
+"""Sim-to-real mismatch diagnosis: locate it, name the missing physics, model it, show the fit improve.
+
+    cobot-observer diagnose --urdf U [--params P] RECORDING... [--validate RECORDING...] --out DIR
+
+The nominal model (URDF incl. ``<dynamics>`` + parameter file) predicts the
+measured torque; the residual e = tau_meas - tau_model is explained by a
+library of named physical effects (:mod:`.diagnosis.library`), selected
+greedily under a held-out acceptance rule (:mod:`.diagnosis.selection`).
+Outputs in DIR: ``diagnosis.json`` (fixed keys), ``params.json`` (input
+parameters + accepted effects, loadable by every tool), ``report.md`` + PNGs.
+See docs/diagnosis.md.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from cobot_observer_core import load_model
+from cobot_observer_core.params import save_params
+
+from .findings import Final, final_model
+from .library import Context, build_library
+from .locate import bursts, locate
+from .selection import Selection, Selector, rule_text, solve
+from .signals import Options, make_dataset
+from ..outputs import staged_output, write_json
+from ..progress import bar
+from ..recording import read_recording, warn
+
+
+def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Selection, Final, list[dict]]:
+    """Selection, then collision-like bursts in the explained residual; if any, exclude and redo."""
+    lib = build_library(ctx, opt.effects, opt.max_delay)
+    events: list[dict] = []
+    for attempt in range(2):
+        selector = Selector(ctx, lib, opt)
+        with bar(desc=f"diagnose (pass {attempt + 1})", unit="fit") as pb:
+            sel = selector.run(progress=pb.update if show_progress else None)
+        final = final_model(sel, selector)
+        # bursts are looked for in what even the ambiguous (nuisance) terms leave unexplained
+        full = solve(sel.accepted + sel.nuisance, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))
+        found, exclude = bursts(ctx.ds, ctx.e - full.pred, opt, selector.floor, friction_level(ctx, full))
+        new = exclude & ctx.ds.valid
+        if attempt == 0 and new.any():
+            events = found
+            ctx.ds.valid &= ~exclude
+            continue
+        break
+    return sel, final, events
+
+
+def friction_level(ctx: Context, fit) -> np.ndarray:
+    """Per joint: 99th percentile of |nominal + fitted friction torque| (what stiction can reach)."""
+    ds = ctx.ds
+    tau_f = ctx.model.friction_torque(ds.q, ds.qd)
+    for t, c in zip(fit.terms, fit.contrib):
+        if t.cand.effect.endswith("_friction") or t.cand.effect == "position_ripple":
+            tau_f = tau_f + c
+    return np.percentile(np.abs(tau_f[ds.valid]), 99, axis=0)
+
+
+def model_rmse(urdf, params, ds, rows) -> np.ndarray:
+    """Held-out RMSE per joint of a model (URDF + parameter file) on the same filtered data."""
+    ctx = Context(ds, load_model(urdf, params))
+    r = ctx.e[rows]
+    return np.sqrt(np.mean(r * r, axis=0))
+
+
+def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str | Path], out: str | Path,
+             validate: list[str | Path] = (), compare: str | Path | None = None, opt: Options | None = None,
+             plot: bool = True, command: str | None = None, show_progress: bool = True) -> dict:
+    """Run the whole diagnosis and write DIR/diagnosis.json, params.json, report.md (+ PNGs)."""
+    from .report import write_report
+
+    opt = opt or Options()
+    model = load_model(urdf, params)
+    recs = [read_recording(p, model.n) for p in recordings]
+    vrecs = [read_recording(p, model.n) for p in validate]
+    for r in recs + vrecs:
+        warn(r.warnings)
+    ds = make_dataset(recs, vrecs, model.n, opt)
+    ctx = Context(ds, model)
+    sel, final, events = analyse(ctx, opt, show_progress)
+    names = model.joint_names
+    test = ds.test_rows
+
+    new_params = model.params.copy()
+    if new_params.joints is None:
+        new_params.joints = list(names)
+    for f in final.findings:
+        new_params.set_effect(f["effect"], f["joint"], f["parameters"])
+    notes = new_params.extra.setdefault("notes", [])
+    if isinstance(notes, list):
+        notes.append("effects added by cobot-observer diagnose: "
+                     + ", ".join(f["key"] for f in final.findings) if final.findings
+                     else "cobot-observer diagnose found nothing to add")
+
+    loc_before = locate(ds, ctx.G, ctx.e, names)
+    loc_after = locate(ds, ctx.G, ctx.e - final.fit.pred, names)
+    result = {
+        "joints": names,
+        "rmse_before": final.rmse_before,
+        "rmse_after": final.rmse_after,
+        "findings": final.findings,
+        "ambiguous": sel.ambiguous,
+        "params_file": "params.json",
+        "rule": rule_text(opt),
+        "options": asdict(opt),
+        "data": {"fit": [str(p) for p in recordings], "validate": [str(p) for p in validate],
+                 "split": "separate recordings" if vrecs else
+                 f"chronological: first {1 - opt.holdout:.0%} of each recording fit, last {opt.holdout:.0%} held out",
+                 "rows_fit": int(ds.fit_rows.sum()), "rows_held_out": int(test.sum()),
+                 "rows_excluded": int((~ds.valid).sum()),
+                 "sample_rates_hz": [s.fs for s in ds.segments],
+                 "analysis_rate_hz": float(1.0 / np.median(np.diff(ds.t[ds.seg_id == 0]))),
+                 "notes": [n for s in ds.segments for n in s.notes]},
+        "noise_in_band": dict(zip(names, ds.noise.tolist())),
+        "torque_rms_held_out": dict(zip(names, np.sqrt(np.mean(ds.tau[test] ** 2, axis=0)).tolist())),
+        "locate": loc_before,
+        "locate_after": {j: {k: v for k, v in d.items() if k in ("residual_rms", "relative")}
+                         for j, d in loc_after.items()},
+        "collision_like_events": [dict(ev, joints=[names[j] for j in ev["joints"]],
+                                       peak={names[j]: v for j, v in ev["peak"].items()}) for ev in events],
+        "steps": sel.steps,
+    }
+    if command:
+        result["command"] = command
+    with staged_output(out) as stage:
+        save_params(new_params, stage / "params.json")
+        # the written file, reloaded through load_model, must reproduce the fitted residual
+        check = model_rmse(urdf, stage / "params.json", ds, test)
+        result["check_params_file"] = {
+            "rmse_after_from_params_file": dict(zip(names, check.tolist())),
+            "max_abs_difference": float(np.max(np.abs(check - np.array([final.rmse_after[j] for j in names]))))}
+        if compare is not None:
+            cmp = model_rmse(urdf, compare, ds, test)
+            result["compare"] = {"params_file": str(compare), "rmse": dict(zip(names, cmp.tolist()))}
+        write_report(stage, result, ctx, final, sel, plot=plot)
+        write_json(stage / "diagnosis.json", result)
+    return result
