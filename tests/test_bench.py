@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from cobot_observer.bench.run import QUICK, build_trivial_fmu
+from cobot_observer.bench.measure import QUICK
+from cobot_observer.bench.steppers import build_trivial_fmu
 from cobot_observer.cli import main
 
 

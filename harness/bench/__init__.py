@@ -1,6 +1,9 @@
 """``cobot-observer bench``: the observer's speed and memory (docs/bench.md).
 
-run.py         the sections, targets and bench.md
+run.py         ``run_bench``: the sections in order, the targets, machine info and bench.md
+sections.py    the sections: FMU step, offline, co-simulation, memory
+steppers.py    what is stepped: the observer FMU, its code called directly, pinocchio's floor, trivial FMUs
+measure.py     configurations (QUICK, FULL), synthetic inputs, interleaved timing, profiles
 trivial_fmus/  pythonfmu slaves with the observer's interface and no work (the wrapper's floor)
 """
 from .run import markdown, run_bench
