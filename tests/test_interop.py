@@ -181,7 +181,7 @@ def test_plant_fmu_alone_equals_fmpy_master(host, cosim, tmp_path):
 
 @pytest.mark.skipif(not HAVE["libcosim"], reason="libcosim host package not installed")
 def test_libcosim_plant_observer_pair_connected_by_api(cosim, tmp_path):
-    from cobot_observer.hosts.native import run_libcosim
+    from cobot_observer.hosts.libcosim import run_libcosim
     out_dir, ours = cosim
     with zipfile.ZipFile(out_dir / "system.ssp") as z:
         fmus = {}
@@ -224,7 +224,7 @@ def test_bad_systems_give_one_line_errors_and_no_outputs(host, tmp_path, observe
 @pytest.mark.skipif(not HAVE["ecos"], reason="ecos host package not installed")
 def test_ecos_runs_end_cleanly_with_the_pyinit_shim(observer):
     """The exit abort (docs/interop.md): with the shim preloaded no run may die at exit."""
-    from cobot_observer.hosts.native import pyinit_shim
+    from cobot_observer.hosts.environment import pyinit_shim
     if pyinit_shim() is None:
         pytest.fail("no C compiler / Python.h to build the pyinit shim (CI has both)")
     cp = _cli("hosts", "exit-check", observer[0], "--runs", "6", "--no-tunable")
@@ -254,7 +254,7 @@ def test_fmpy_host_runs_end_cleanly_with_the_malloc_tunable(observer, recording)
 
 
 def test_exit_safe_env_adds_the_tunable_once_and_keeps_others():
-    from cobot_observer.hosts.native import EXIT_SAFE_TUNABLE, exit_safe_env
+    from cobot_observer.hosts.environment import EXIT_SAFE_TUNABLE, exit_safe_env
     assert exit_safe_env({})["GLIBC_TUNABLES"] == EXIT_SAFE_TUNABLE
     env = exit_safe_env({"GLIBC_TUNABLES": "glibc.malloc.check=0", "X": "1"})
     assert env["GLIBC_TUNABLES"] == f"glibc.malloc.check=0:{EXIT_SAFE_TUNABLE}" and env["X"] == "1"
@@ -268,7 +268,9 @@ def test_native_host_needs_the_venv_bin_first_on_path_pythonpath_is_not_enough(t
     which PYTHONPATH entries do not process; the venv's bin first on PATH does."""
     import os
 
-    from cobot_observer.hosts.native import HostError, native_env, probe_fmu, run_ecos
+    from cobot_observer.hosts.ecos import run_ecos
+    from cobot_observer.hosts.environment import native_env
+    from cobot_observer.hosts.runs import HostError, probe_fmu
     fmu = probe_fmu("pinocchio")
     good = native_env()
     bindir = str(Path(sys.prefix) / "bin")

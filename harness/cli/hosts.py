@@ -18,19 +18,19 @@ from ..errors import UserError
 
 
 def _cmd_env(a) -> int:
-    from ..hosts import native as hosts
-    changes = hosts.env_changes(shim=not a.no_shim)
-    shim = hosts.pyinit_shim() if not a.no_shim else None
+    from ..hosts import environment
+    changes = environment.env_changes(shim=not a.no_shim)
+    shim = environment.pyinit_shim() if not a.no_shim else None
     c = "REM" if a.shell == "cmd" else "#"
     print(f"{c} environment for native FMI hosts (ecos, Simulink, OpenModelica, ...) running "
           "cobot-observer FMUs; see docs/interop.md")
     print(f"{c} python: {sys.executable} ({sys.version.split()[0]})")
     if sys.platform.startswith("linux"):
-        print(f"{c} libpython: {hosts.libpython_path()}")
+        print(f"{c} libpython: {environment.libpython_path()}")
         print(f"{c} preload: {'pyinit shim ' + str(shim) + ' (clean exit)' if shim else 'libpython only'}")
-        print(f"{c} malloc: {hosts.EXIT_SAFE_TUNABLE} (keeps the exit-time writes into freed memory "
-              "harmless)")
-    for line in hosts.shell_lines(changes, a.shell):
+        print(f"{c} malloc: {environment.EXIT_SAFE_TUNABLE} (keeps the exit-time writes into freed "
+              "memory harmless)")
+    for line in environment.shell_lines(changes, a.shell):
         print(line)
     return 0
 
@@ -38,7 +38,7 @@ def _cmd_env(a) -> int:
 def _load_input(path: str, fmu: Path):
     from fmpy import read_model_description
 
-    from ..hosts import native as hosts
+    from ..hosts import runs
     from ..recording import read_recording, warn
     md = read_model_description(str(fmu))
     n = sum(1 for v in md.modelVariables if v.causality == "input" and v.name.startswith("q["))
@@ -50,11 +50,11 @@ def _load_input(path: str, fmu: Path):
     if np.ptp(dt) > 1e-6 * dt.mean() + 1e-12:
         raise UserError(f"recording {path}: time steps vary ({dt.min():g}..{dt.max():g} s); the hosts "
                         "use one fixed communication step, resample the recording first")
-    return rec, hosts.recording_inputs(rec), float(dt.mean())
+    return rec, runs.recording_inputs(rec), float(dt.mean())
 
 
 def _run(a, out_stage: Path):
-    from ..hosts import native as hosts
+    from ..hosts import ecos, libcosim
     system = Path(a.system)
     step, stop, inputs = a.step, a.stop_time, None
     if a.input:
@@ -68,14 +68,14 @@ def _run(a, out_stage: Path):
     if step is None or stop is None:
         raise UserError("give --step and --stop-time (or --input RECORDING to take them from it)")
     if a.host == "ecos":
-        run = hosts.run_ecos(system, stop, step, out_stage / "ecos", inputs=inputs, shim=not a.no_shim)
+        run = ecos.run_ecos(system, stop, step, out_stage / "ecos", inputs=inputs, shim=not a.no_shim)
     else:
-        run = hosts.run_libcosim(system, stop, step, inputs=inputs)
+        run = libcosim.run_libcosim(system, stop, step, inputs=inputs)
     return run
 
 
 def _cmd_run(a) -> int:
-    from ..hosts import native as hosts
+    from ..hosts import ecos, environment
     from ..outputs import staged_output, write_json
     from ..recording import write_csv
     with staged_output(a.out) as stage:
@@ -84,10 +84,10 @@ def _cmd_run(a) -> int:
         info = {"host": run.host, "system": run.system, "seconds": run.seconds, "rows": len(run.time),
                 "last_time": float(run.time[-1]), "returncode": run.returncode,
                 "exit_signal": run.exit_signal,
-                "command": run.command, "environment": hosts.env_changes(shim=not a.no_shim)
+                "command": run.command, "environment": environment.env_changes(shim=not a.no_shim)
                 if run.host == "ecos" else {}}
         if run.host == "ecos":
-            info["version"] = hosts.ecos_version()
+            info["version"] = ecos.ecos_version()
         write_json(stage / "host.json", info)
         _plot_run(stage / "result.png", run)
     print(f"{run.host}: {len(run.time)} rows to t={run.time[-1]:g} s in {run.seconds:.2f} s; "
@@ -122,102 +122,9 @@ def _plot_run(path: Path, run) -> None:
     plt.close(fig)
 
 
-def compare_scenario(scenario: str, out_dir: str, hosts_list=("ecos", "libcosim"), stop_time=None, step=None,
-                     shim: bool = True, overrides: list[str] | None = None) -> dict:
-    """Our fmpy master (cosim) vs each host on the scenario's SSP; max differences per signal.
-
-    Rows: our row k holds the plant outputs of t_k and the observer's residual of that
-    sample; every host records after each step, so the observer's residual of sample k
-    is its row at t_{k+1} and the plant's outputs of t_k its row at t_k.
-    """
-    import tempfile
-
-    from ..hosts import native as hosts
-    from ..outputs import staged_output, write_json
-    from ..recording import write_csv
-    from ..cosim.scenarios import run_scenario
-    with tempfile.TemporaryDirectory(prefix="cobot_hosts_") as tmp:
-        tmp = Path(tmp)
-        s = run_scenario(scenario, tmp / "cosim", stop_time=stop_time, step=step, plot=False,
-                         overrides=overrides)
-        h, stop = s["step"], s["stop_time"]
-        ours = _read_csv(tmp / "cosim" / "result.csv")
-        n = sum(1 for k in ours if k.startswith("r["))
-        name = s["observer"]
-        out = {"scenario": str(scenario), "overrides": overrides or [], "step": h, "stop_time": stop,
-               "observer": name, "hosts": {}}
-        runs = {}
-        for host in hosts_list:
-            if host == "ecos":
-                run = hosts.run_ecos(tmp / "cosim" / "system.ssp", stop, h, tmp / "ecos", shim=shim)
-            else:
-                run = hosts.run_libcosim(tmp / "cosim" / "system.ssp", stop, h)
-            runs[host] = run
-            out["hosts"][host] = compare_run(ours, run, n, h, name)
-        with staged_output(out_dir) as stage:
-            write_json(stage / "comparison.json", out)
-            for host, run in runs.items():
-                write_csv(stage / f"{host}.csv", run.columns)
-            write_csv(stage / "fmpy_master.csv", ours)
-            _plot_compare(stage / "comparison.png", ours, runs, n, h, name)
-    return out
-
-
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    data = np.genfromtxt(path, delimiter=",", names=True, deletechars="", replace_space=" ")
-    return {k: np.asarray(data[k], dtype=float) for k in data.dtype.names}
-
-
-def _rows_at(t_host: np.ndarray, t_want: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    idx = np.searchsorted(t_host, t_want - 0.25 * h)
-    idx_c = np.minimum(idx, len(t_host) - 1)
-    ok = (idx < len(t_host)) & (np.abs(t_host[idx_c] - t_want) < 0.25 * h)
-    return idx_c, ok
-
-
-def compare_run(ours: dict, run, n: int, h: float, observer: str) -> dict:
-    """Max |host - ours| for the plant's q, qd, tau (same t) and the observer's r (one row later)."""
-    T = ours["time"]
-    res = {"seconds": run.seconds, "rows": len(run.time), "last_time": float(run.time[-1]),
-           "exit_signal": run.exit_signal}
-    idx, ok = _rows_at(run.time, T, h)
-    for base in ("q", "qd", "tau"):
-        A = np.column_stack([ours[f"{base}[{i + 1}]"] for i in range(n)])
-        B = run.array(base, n, "plant.")
-        res[f"max_abs_diff_{base}"] = float(np.abs(B[idx[ok]] - A[ok]).max())
-    idx, ok = _rows_at(run.time, T + h, h)
-    A = np.column_stack([ours[f"r[{i + 1}]"] for i in range(n)])
-    B = run.array("r", n, f"{observer}.")
-    d = np.abs(B[idx[ok]] - A[ok])
-    res["max_abs_diff_r"] = float(d.max())
-    res["max_abs_r"] = float(np.abs(A).max())
-    res["rows_compared"] = int(ok.sum())
-    cb = run.columns[f"{observer}.collision"][idx[ok]] > 0.5
-    ca = ours["collision"][ok] > 0.5
-    res["collision_flag_mismatches"] = int(np.count_nonzero(ca != cb))
-    return res
-
-
-def _plot_compare(path: Path, ours, runs, n, h, observer) -> None:
-    from ..plots import plt
-    T = ours["time"]
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n + 1), sharex=True)
-    for i, ax in enumerate(np.atleast_1d(axes)):
-        for k, (host, run) in enumerate(runs.items()):
-            idx, ok = _rows_at(run.time, T + h, h)
-            d = run.columns[f"{observer}.r[{i + 1}]"][idx[ok]] - ours[f"r[{i + 1}]"][ok]
-            ax.plot(T[ok], d, lw=0.8, color=f"C{k}", label=f"{host} - fmpy master")
-        ax.set_ylabel(f"Δr[{i + 1}] [N·m]", fontsize=7)
-        ax.tick_params(labelsize=7)
-    np.atleast_1d(axes)[0].legend(fontsize=7)
-    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    fig.suptitle("residual: native host minus this project's fmpy master (same SSP)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def _cmd_compare(a) -> int:
+    from ..hosts.compare import compare_scenario
+
     out = compare_scenario(a.scenario, a.out, tuple(a.host or ("ecos", "libcosim")), a.stop_time, a.step,
                            shim=not a.no_shim, overrides=a.set)
     for host, c in out["hosts"].items():
@@ -232,25 +139,25 @@ def _cmd_compare(a) -> int:
 def _cmd_exit_check(a) -> int:
     import tempfile
 
-    from ..hosts import native as hosts
+    from ..hosts import ecos, environment, runs
     from ..progress import bar
     if a.runs < 1:
         raise UserError("--runs must be >= 1")
     if (a.system is None) == (a.probe is None):
         raise UserError("give a SYSTEM (.fmu/.ssp) or --probe MODULE")
-    system = Path(a.system) if a.system else hosts.probe_fmu(a.probe)
+    system = Path(a.system) if a.system else runs.probe_fmu(a.probe)
     if a.host == "fmpy":
         return _exit_check_fmpy(a, system)
     died = []
     with tempfile.TemporaryDirectory(prefix="cobot_exitcheck_") as tmp:
         for k in bar(range(a.runs), total=a.runs, desc="ecos runs", unit="run"):
-            run = hosts.run_ecos(system, a.stop_time, a.step, Path(tmp) / str(k), shim=not a.no_shim,
+            run = ecos.run_ecos(system, a.stop_time, a.step, Path(tmp) / str(k), shim=not a.no_shim,
                                  tunable=not a.no_tunable)
             if run.exit_signal or run.returncode != 0:
                 died.append(run.exit_signal or str(run.returncode))
-    mode = "libpython only (no shim)" if a.no_shim else "pyinit shim" if hosts.pyinit_shim() else \
+    mode = "libpython only (no shim)" if a.no_shim else "pyinit shim" if environment.pyinit_shim() else \
         "libpython only (no C compiler for the shim)"
-    malloc = "default malloc" if a.no_tunable else f"GLIBC_TUNABLES={hosts.EXIT_SAFE_TUNABLE}"
+    malloc = "default malloc" if a.no_tunable else f"GLIBC_TUNABLES={environment.EXIT_SAFE_TUNABLE}"
     print(f"ecos + {system.name}, preload {mode}, {malloc}: {len(died)}/{a.runs} runs died at exit "
           f"after complete results {sorted(set(died)) if died else ''}")
     print(json.dumps({"system": str(system), "runs": a.runs, "died": len(died), "preload": mode,
@@ -263,7 +170,7 @@ def _exit_check_fmpy(a, system: Path) -> int:
     import tempfile
 
     from ..hosts.fmpy_cli import simulate_cli
-    from ..hosts.native import EXIT_SAFE_TUNABLE
+    from ..hosts.environment import EXIT_SAFE_TUNABLE
     from ..progress import bar
     if system.suffix.lower() != ".fmu":
         raise UserError("--host fmpy runs one FMU (.fmu), not an SSP")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .native import exit_safe_env
+from .environment import exit_safe_env
 
 HEAP_MESSAGES = ("free(): corrupted", "corrupted double-linked list", "corrupted size vs. prev_size",
                  "malloc(): ", "double free or corruption")
