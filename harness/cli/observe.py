@@ -13,10 +13,14 @@ def _cmd_observe(a) -> int:
     return 0
 
 
+def _add_model_args(p, required: bool = True):
+    p.add_argument("--urdf", required=required, help="robot URDF (revolute joints)")
+    p.add_argument("--params", help="parameter file (JSON or TOML, cobot-observer-params v1)")
+
+
 def register(sub) -> None:
     p = sub.add_parser("observe", help="run the observer over a recording CSV")
-    p.add_argument("--urdf", required=True, help="robot URDF (revolute joints)")
-    p.add_argument("--params", help="parameter file (JSON or TOML, cobot-observer-params v1)")
+    _add_model_args(p)
     p.add_argument("recording", help="CSV: time,q[1..n],qd[1..n],tau[1..n]")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-plot", action="store_true")
