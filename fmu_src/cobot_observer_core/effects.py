@@ -40,6 +40,48 @@ class RegressorContext:
 
 
 @dataclass(frozen=True)
+class Motion:
+    """A motion that tells an effect apart from look-alikes (for an ambiguous diagnosis).
+
+    It applies when its effect is among the ambiguous candidates and, unless ``confused_with``
+    is empty, one of those effects is too; of all that apply, the lowest ``rank`` is suggested
+    (ranks compare across effects). ``{j}`` in ``text`` stands for the joint's name.
+    """
+
+    rank: int
+    text: str
+    confused_with: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """How ``cobot-observer diagnose`` (harness/diagnosis/) treats an effect; the FMUs ignore it.
+
+    group: the diagnosis library's candidate class (linear_friction, stribeck, rotor_inertia,
+        payload, offset, scale, delay); per_joint: one candidate per joint, else one for the arm;
+    varies_with: the state variable of its "residual vs ..." plot ("qd" or "q");
+    nonnegative: parameters that must be >= 0 for a fit to count as physical;
+    simpler_than: effects of which it is a limiting case (preferred unless those are significantly better);
+    changes: parameters reported as change_<p> against the nominal value (or the neutral default);
+    amplitudes: (name, (a, b)): harmonic amplitudes hypot(a, b) reported with their std;
+    motions: what to do to tell it apart from look-alikes;
+    finding(p, derived, fmt) / parameters(p, unc, fmt, pm): the report's words for a finding and for
+        its parameters (fmt formats a number with an optional unit, pm(k) is "k = value ± std unit").
+    """
+
+    group: str
+    per_joint: bool = True
+    varies_with: str = "qd"
+    nonnegative: tuple[str, ...] = ()
+    simpler_than: tuple[str, ...] = ()
+    changes: tuple[str, ...] = ()
+    amplitudes: tuple[tuple[str, tuple[str, str]], ...] = ()
+    motions: tuple[Motion, ...] = ()
+    finding: Callable[..., str] | None = None
+    parameters: Callable[..., str] | None = None
+
+
+@dataclass(frozen=True)
 class Effect:
     """Base: a named effect with its parameters and their units."""
 
@@ -53,6 +95,7 @@ class Effect:
     nonlinear: tuple[str, ...] = ()  # parameters that do not enter linearly
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     default: Mapping[str, float] = field(default_factory=dict)  # neutral values
+    diagnosis: Diagnosis | None = None  # a candidate of the sim-to-real diagnosis (None: not one)
 
     # ---- parameter handling -------------------------------------------------
     def parameter_names(self, parameters: Mapping[str, object]) -> list[str]:
@@ -203,6 +246,25 @@ def _eq17(s, a, b, c, d, e, f, g, h):
 
 
 NM, NMS, RAD_S, KGM2 = "N.m", "N.m.s/rad", "rad/s", "kg.m2"
+NAN = float("nan")
+
+
+# -- the diagnosis report's words, per effect (see Diagnosis) ----------------------------------
+def _ripple_finding(p, d, fmt):
+    a1, a2 = d.get("amplitude_1q", 0.0), d.get("amplitude_2q", 0.0)
+    main, other = ((a2, "2q"), (a1, "1q")) if a2 >= a1 else ((a1, "1q"), (a2, "2q"))
+    what = (f"position-dependent torque ripple, {fmt(main[0], 'N·m')} at {main[1]} "
+            f"({fmt(other[0], 'N·m')} at {other[1]})")
+    if main[1] == "1q":
+        what += " — 1q-periodic, which is also what a link mass/COM error looks like"
+    return what
+
+
+def _payload_parameters(p, unc, fmt, pm):
+    c = p["com"]
+    cu = [unc.get(f"com[{i}]", NAN) for i in range(3)]
+    return (f"{pm('mass')}, com = ({', '.join(fmt(x) for x in c)}) ± "
+            f"({', '.join(fmt(x) for x in cu)}) m")
 
 EFFECTS: dict[str, Effect] = {}
 
@@ -214,19 +276,45 @@ def register(effect: Effect) -> Effect:
 
 register(FrictionEffect(
     "coulomb_friction", ("fc",), {"fc": NM}, "Coulomb friction fc*sgn(qd)",
-    directional=True, law=_coulomb, default={"fc": 0.0}))
+    directional=True, law=_coulomb, default={"fc": 0.0},
+    diagnosis=Diagnosis(
+        "linear_friction", nonnegative=("fc",), simpler_than=("stribeck_friction",), changes=("fc",),
+        finding=lambda p, d, fmt: (f"Coulomb friction missing, "
+                                   f"{fmt(d.get('change_fc', p.get('fc', NAN)), 'N·m')}"),
+        parameters=lambda p, unc, fmt, pm: (pm("fc") if "fc" in p
+                                            else f"fc = {fmt(p['fc_pos'])}/{fmt(p['fc_neg'])} N·m"))))
 register(FrictionEffect(
     "viscous_friction", ("fv",), {"fv": NMS}, "viscous friction fv*qd",
-    directional=True, law=_viscous, default={"fv": 0.0}))
+    directional=True, law=_viscous, default={"fv": 0.0},
+    diagnosis=Diagnosis(
+        "linear_friction", nonnegative=("fv",), changes=("fv",),
+        finding=lambda p, d, fmt: (f"viscous friction missing, "
+                                   f"{fmt(d.get('change_fv', p.get('fv', NAN)), 'N·m·s/rad')}"),
+        parameters=lambda p, unc, fmt, pm: (pm("fv") if "fv" in p
+                                            else f"fv = {fmt(p['fv_pos'])}/{fmt(p['fv_neg'])} N·m·s/rad"))))
 register(FrictionEffect(
     "stribeck_friction", ("fs_minus_fc", "vs"), {"fs_minus_fc": NM, "vs": RAD_S},
     "extra static friction (fs-fc)*exp(-(qd/vs)^2)*sgn(qd)", directional=True,
     nonlinear=("vs",), law=_stribeck, bounds={"vs": (1e-6, 1e3)},
-    default={"fs_minus_fc": 0.0, "vs": 0.05}))
+    default={"fs_minus_fc": 0.0, "vs": 0.05},
+    diagnosis=Diagnosis(
+        "stribeck",
+        motions=(Motion(20, "sweep {j} slowly through zero velocity and at several constant speeds",
+                        ("coulomb_friction", "viscous_friction")),),
+        finding=lambda p, d, fmt: (f"low-speed (Stribeck) friction, "
+                                   f"fs−fc = {fmt(p['fs_minus_fc'], 'N·m')} "
+                                   f"below vs = {fmt(p['vs'], 'rad/s')}"),
+        parameters=lambda p, unc, fmt, pm: f"{pm('fs_minus_fc')}, {pm('vs')}")))
 register(FrictionEffect(
     "position_ripple", ("b1", "b2", "b3", "b4"), {k: NM for k in ("b1", "b2", "b3", "b4")},
     "position-dependent friction b1 sin q + b2 cos q + b3 sin 2q + b4 cos 2q (eq. 14)",
-    directional=True, law=_ripple, default={k: 0.0 for k in ("b1", "b2", "b3", "b4")}))
+    directional=True, law=_ripple, default={k: 0.0 for k in ("b1", "b2", "b3", "b4")},
+    diagnosis=Diagnosis(
+        "linear_friction", varies_with="q",
+        amplitudes=(("amplitude_1q", ("b1", "b2")), ("amplitude_2q", ("b3", "b4"))),
+        motions=(Motion(60, "move {j} over its whole range at a constant speed, in both directions"),),
+        finding=_ripple_finding,
+        parameters=lambda p, unc, fmt, pm: ", ".join(pm(k) for k in ("b1", "b2", "b3", "b4") if k in p))))
 register(FrictionEffect(
     "stribeck_fourier", tuple("abcdefgh"),
     {"a": NMS, "b": NM, "c": NM, "d": "s2/rad2", "e": NM, "f": NM, "g": NM, "h": NM},
@@ -290,20 +378,57 @@ class Measurement(Effect):
 register(RotorInertia(
     "rotor_inertia", ("inertia",), {"inertia": KGM2},
     "reflected rotor inertia added to M's diagonal", kind="inertia",
-    bounds={"inertia": (0.0, 1e4)}, default={"inertia": 0.0}))
+    bounds={"inertia": (0.0, 1e4)}, default={"inertia": 0.0},
+    diagnosis=Diagnosis(
+        "rotor_inertia", changes=("inertia",),
+        motions=(Motion(50, "accelerate {j} quickly at low gravity load, and hold poses with different "
+                            "gravity load",
+                        ("torque_scale",)),),
+        finding=lambda p, d, fmt: (f"unmodelled (rotor) inertia, "
+                                   f"{fmt(d.get('change_inertia', NAN), 'kg·m²')}"),
+        parameters=lambda p, unc, fmt, pm: f"total {pm('inertia')}")))
 register(Payload(
     "payload", ("mass", "com"), {"mass": "kg", "com": "m"},
     "point mass on the last link (com in that link's frame)", scope="arm", kind="payload",
-    default={"mass": 0.0}))
+    default={"mass": 0.0},
+    diagnosis=Diagnosis(
+        "payload", per_joint=False,
+        motions=(Motion(40, "move the wrist joints and hold several poses, so that the payload's gravity and "
+                            "inertia show on other joints than {j}"),),
+        finding=lambda p, d, fmt: (f"payload on the last link, {fmt(p['mass'], 'kg')} at com "
+                                   f"({', '.join(fmt(x) for x in p['com'])}) m"),
+        parameters=_payload_parameters)))
 register(Measurement(
     "torque_offset", ("offset",), {"offset": NM}, "measured torque = torque + offset",
-    kind="measurement", default={"offset": 0.0}))
+    kind="measurement", default={"offset": 0.0},
+    diagnosis=Diagnosis(
+        "offset", changes=("offset",),
+        motions=(Motion(10, "move {j} through both velocity directions (qd must change sign)",
+                        ("coulomb_friction", "stribeck_friction")),),
+        finding=lambda p, d, fmt: (f"torque measurement offset, "
+                                   f"{fmt(d.get('change_offset', p['offset']), 'N·m')}"),
+        parameters=lambda p, unc, fmt, pm: pm("offset"))))
 register(Measurement(
     "torque_scale", ("scale",), {"scale": "1"}, "measured torque = scale * torque",
-    kind="measurement", bounds={"scale": (1e-3, 1e3)}, default={"scale": 1.0}))
+    kind="measurement", bounds={"scale": (1e-3, 1e3)}, default={"scale": 1.0},
+    diagnosis=Diagnosis(
+        "scale", changes=("scale",),
+        motions=(Motion(30, "move {j} at several constant speeds under different loads/poses, so that its "
+                            "speed varies independently of its torque",
+                        ("viscous_friction", "coulomb_friction")),),
+        finding=lambda p, d, fmt: (f"torque gain error, measured = {p['scale']:.4g} × model torque (a "
+                                   f"sensor/drive gain, or link inertial parameters off by about that factor)"),
+        parameters=lambda p, unc, fmt, pm: pm("scale"))))
 register(Measurement(
     "time_delay", ("delay",), {"delay": "s"}, "measured torque lags the motion by delay",
-    kind="measurement", bounds={"delay": (0.0, 10.0)}, default={"delay": 0.0}))
+    kind="measurement", bounds={"delay": (0.0, 10.0)}, default={"delay": 0.0},
+    diagnosis=Diagnosis(
+        "delay", per_joint=False,
+        motions=(Motion(70, "excite with faster motion (higher harmonics), where a lag and an inertia "
+                            "differ"),),
+        finding=lambda p, d, fmt: f"torque measurement lags the motion by {fmt(p['delay'] * 1e3, 'ms')}",
+        parameters=lambda p, unc, fmt, pm: (f"delay = {fmt(p['delay'] * 1e3)} ± "
+                                            f"{fmt(unc.get('delay', NAN) * 1e3)} ms"))))
 
 
 def get(name: str, where: str = "parameter file") -> Effect:

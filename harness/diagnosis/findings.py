@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from cobot_observer_core import effects as fx
 
 from .library import Context
 from .locate import regions, windows
@@ -108,13 +109,14 @@ def _derived(cand, p: dict, cov) -> dict:
     """Amplitudes of a ripple (with delta-method std) and changes w.r.t. the nominal model."""
     out = {}
     old = cand.existing()
-    for key in ("fc", "fv", "inertia", "offset", "scale"):
+    spec = fx.EFFECTS[cand.effect]
+    for key in spec.diagnosis.changes:
         if key in p:
-            out[f"change_{key}"] = p[key] - float(old.get(key, 0.0 if key != "scale" else 1.0))
-    if cand.effect == "position_ripple" and cov is not None:
+            out[f"change_{key}"] = p[key] - float(old.get(key, spec.default[key]))
+    if spec.diagnosis.amplitudes and cov is not None:
         keys, C, _ = cov
         idx = {k: i for i, k in enumerate(keys)}
-        for name, (a, b) in (("amplitude_1q", ("b1", "b2")), ("amplitude_2q", ("b3", "b4"))):
+        for name, (a, b) in spec.diagnosis.amplitudes:
             if a in idx and b in idx:
                 x, y = p[a], p[b]
                 A = math.hypot(x, y)

@@ -27,13 +27,13 @@ from cobot_observer_core.model import ArmModel
 
 from .signals import Dataset, Segment
 
-#: the order in which candidates are listed (and tie-broken)
-VOCABULARY = ("coulomb_friction", "viscous_friction", "stribeck_friction", "position_ripple",
-              "rotor_inertia", "payload", "torque_offset", "torque_scale", "time_delay")
+#: the candidate effects (those of the registry with a ``Diagnosis``), in the order in which
+#: candidates are listed (and tie-broken): the registry's
+VOCABULARY = tuple(name for name, spec in fx.EFFECTS.items() if spec.diagnosis is not None)
 
 #: (simpler, richer): the simpler one is a limiting case of the richer one
 #: (Stribeck with vs -> infinity is Coulomb); prefer the simpler unless the richer is significantly better
-NESTED = {("coulomb_friction", "stribeck_friction")}
+NESTED = {(name, rich) for name in VOCABULARY for rich in fx.EFFECTS[name].diagnosis.simpler_than}
 
 #: [rad/s] a joint whose 95th-percentile speed is below this does not move (no friction/inertia candidates)
 MOVING = 0.05
@@ -97,6 +97,11 @@ class Candidate:
 
     def __post_init__(self):
         pass
+
+    @classmethod
+    def applies(cls, ctx: Context) -> bool:
+        """Whether this kind of candidate can be fitted on this model at all."""
+        return True
 
     @property
     def joint_name(self) -> str | None:
@@ -187,11 +192,12 @@ class LinearFriction(Friction):
 
     def physical(self, p):
         # dissipative: Coulomb and viscous coefficients may not be negative
-        keys = [k for k in p if k.split("_")[0] in ("fc", "fv")]
+        nonnegative = fx.EFFECTS[self.effect].diagnosis.nonnegative
+        keys = [k for k in p if k.split("_")[0] in nonnegative]
         return all(p[k] >= 0.0 for k in keys)
 
     def variable(self):
-        if self.effect == "position_ripple":
+        if fx.EFFECTS[self.effect].diagnosis.varies_with == "q":
             return f"q[{self.joint_name}] [rad]", self.ctx.ds.q[:, self.joint]
         return super().variable()
 
@@ -323,6 +329,10 @@ class Delay(Candidate):
     def __post_init__(self):
         self.nl_names = ["delay"]
 
+    @classmethod
+    def applies(cls, ctx):
+        return len(set(np.round(ctx.d0, 12))) == 1       # one nominal delay to replace
+
     def nl_grid(self):
         ds = self.ctx.ds
         dt = min(1.0 / s.fs for s in ds.segments)
@@ -350,6 +360,12 @@ class Delay(Candidate):
         return f"d(model torque)/dt [{self.ctx.names[k]}] [N·m/s]", rate[:, k]
 
 
+#: the candidate class of each ``Diagnosis.group`` of the registry
+GROUPS: dict[str, type[Candidate]] = {"linear_friction": LinearFriction, "stribeck": Stribeck,
+                                      "rotor_inertia": RotorInertia, "payload": Payload, "offset": Offset,
+                                      "scale": Scale, "delay": Delay}
+
+
 def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: float) -> list[Candidate]:
     """All candidate groups for this model and data (joints that do not move get no friction)."""
     chosen = VOCABULARY if effects is None else effects
@@ -357,21 +373,15 @@ def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: floa
     out: list[Candidate] = []
     qd_fit = np.abs(ctx.ds.qd[ctx.ds.fit_rows])
     moving = np.percentile(qd_fit, 95, axis=0) > MOVING      # friction and inertia need motion
-    per_joint = {
-        "coulomb_friction": lambda j: LinearFriction("coulomb_friction", j, ctx, ["fc"]),
-        "viscous_friction": lambda j: LinearFriction("viscous_friction", j, ctx, ["fv"]),
-        "position_ripple": lambda j: LinearFriction("position_ripple", j, ctx, ["b1", "b2", "b3", "b4"]),
-        "stribeck_friction": lambda j: Stribeck("stribeck_friction", j, ctx, ["fs_minus_fc"], ["vs"]),
-        "rotor_inertia": lambda j: RotorInertia("rotor_inertia", j, ctx, ["inertia"]),
-        "torque_offset": lambda j: Offset("torque_offset", j, ctx, ["offset"]),
-        "torque_scale": lambda j: Scale("torque_scale", j, ctx, ["scale"]),
-    }
     for j in range(ctx.n):
         for eff in chosen:
-            if eff in per_joint and (moving[j] or eff in ("torque_offset", "torque_scale")):
-                out.append(per_joint[eff](j))
-    if "payload" in chosen:
-        out.append(Payload("payload", None, ctx))
-    if "time_delay" in chosen and len(set(np.round(ctx.d0, 12))) == 1:
-        out.append(Delay("time_delay", None, ctx))
+            spec = fx.EFFECTS.get(eff)
+            if (spec is not None and spec.diagnosis is not None and spec.diagnosis.per_joint
+                    and (moving[j] or spec.kind == "measurement")):
+                lin = [p for p in spec.params if p not in spec.nonlinear]
+                out.append(GROUPS[spec.diagnosis.group](eff, j, ctx, lin, list(spec.nonlinear)))
+    for eff in VOCABULARY:                                     # one candidate for the whole arm
+        group = GROUPS[fx.EFFECTS[eff].diagnosis.group]
+        if eff in chosen and not fx.EFFECTS[eff].diagnosis.per_joint and group.applies(ctx):
+            out.append(group(eff, None, ctx))
     return out

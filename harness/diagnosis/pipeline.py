@@ -16,6 +16,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+from cobot_observer_core import effects as fx
 from cobot_observer_core import load_model
 from cobot_observer_core.params import save_params
 
@@ -55,7 +56,7 @@ def friction_level(ctx: Context, fit) -> np.ndarray:
     ds = ctx.ds
     tau_f = ctx.model.friction_torque(ds.q, ds.qd)
     for t, c in zip(fit.terms, fit.contrib):
-        if t.cand.effect.endswith("_friction") or t.cand.effect == "position_ripple":
+        if fx.EFFECTS[t.cand.effect].kind == "friction":
             tau_f = tau_f + c
     return np.percentile(np.abs(tau_f[ds.valid]), 99, axis=0)
 

@@ -6,34 +6,33 @@ import math
 from pathlib import Path
 
 import numpy as np
+from cobot_observer_core import effects as fx
 
 from ..plots import plt
 
-UNITS = {"fc": "N·m", "fv": "N·m·s/rad", "fs_minus_fc": "N·m", "vs": "rad/s", "b1": "N·m", "b2": "N·m",
-         "b3": "N·m", "b4": "N·m", "inertia": "kg·m²", "mass": "kg", "com": "m", "offset": "N·m",
-         "scale": "", "delay": "s"}
+
+def _diagnosis(effect: str):
+    """The registry's ``Diagnosis`` of an effect (None for an unknown effect or one without)."""
+    spec = fx.EFFECTS.get(effect)
+    return None if spec is None else spec.diagnosis
+
+
+def _display_unit(unit: str) -> str:
+    return "" if unit == "1" else unit.replace(".", "·").replace("m2", "m²")
+
+
+UNITS = {p: _display_unit(u) for spec in fx.EFFECTS.values() if spec.diagnosis is not None
+         for p, u in spec.units.items()}
 
 
 def separating_motion(best, alts) -> str:
     """The motion that would tell the candidates apart (a practical suggestion)."""
     effects = {best.effect} | {a.effect for a in alts}
     j = best.joint_name or next((a.joint_name for a in alts if a.joint_name), None) or "the joints"
-    if {"coulomb_friction", "torque_offset"} <= effects or {"stribeck_friction", "torque_offset"} <= effects:
-        return f"move {j} through both velocity directions (qd must change sign)"
-    if "stribeck_friction" in effects and effects & {"coulomb_friction", "viscous_friction"}:
-        return f"sweep {j} slowly through zero velocity and at several constant speeds"
-    if "torque_scale" in effects and effects & {"viscous_friction", "coulomb_friction"}:
-        return (f"move {j} at several constant speeds under different loads/poses, so that its speed "
-                "varies independently of its torque")
-    if "payload" in effects:
-        return (f"move the wrist joints and hold several poses, so that the payload's gravity and inertia "
-                f"show on other joints than {j}")
-    if "rotor_inertia" in effects and "torque_scale" in effects:
-        return f"accelerate {j} quickly at low gravity load, and hold poses with different gravity load"
-    if "position_ripple" in effects:
-        return f"move {j} over its whole range at a constant speed, in both directions"
-    if "time_delay" in effects:
-        return "excite with faster motion (higher harmonics), where a lag and an inertia differ"
+    motions = [m for e in effects if _diagnosis(e) is not None for m in _diagnosis(e).motions
+               if not m.confused_with or effects & set(m.confused_with)]
+    if motions:
+        return min(motions, key=lambda m: m.rank).text.format(j=j)
     return f"excite {j} so that the candidates' regressors vary independently"
 
 
@@ -48,27 +47,9 @@ def _fmt(x: float, unit: str = "") -> str:
 def parameter_text(effect: str, p: dict, unc: dict) -> str:
     def pm(k):
         return f"{k} = {_fmt(p[k])} ± {_fmt(unc.get(k, float('nan')))} {UNITS.get(k, '')}".strip()
-    if effect == "coulomb_friction":
-        return pm('fc') if "fc" in p else f"fc = {_fmt(p['fc_pos'])}/{_fmt(p['fc_neg'])} N·m"
-    if effect == "viscous_friction":
-        return pm('fv') if "fv" in p else f"fv = {_fmt(p['fv_pos'])}/{_fmt(p['fv_neg'])} N·m·s/rad"
-    if effect == "stribeck_friction":
-        return f"{pm('fs_minus_fc')}, {pm('vs')}"
-    if effect == "position_ripple":
-        return ", ".join(pm(k) for k in ("b1", "b2", "b3", "b4") if k in p)
-    if effect == "rotor_inertia":
-        return f"total {pm('inertia')}"
-    if effect == "payload":
-        c = p["com"]
-        cu = [unc.get(f"com[{i}]", float("nan")) for i in range(3)]
-        return (f"{pm('mass')}, com = ({', '.join(_fmt(x) for x in c)}) ± "
-                f"({', '.join(_fmt(x) for x in cu)}) m")
-    if effect == "torque_offset":
-        return pm('offset')
-    if effect == "torque_scale":
-        return pm('scale')
-    if effect == "time_delay":
-        return f"delay = {_fmt(p['delay'] * 1e3)} ± {_fmt(unc.get('delay', float('nan')) * 1e3)} ms"
+    dg = _diagnosis(effect)
+    if dg is not None and dg.parameters is not None:
+        return dg.parameters(p, unc, _fmt, pm)
     return ", ".join(f"{k} = {v}" for k, v in p.items())
 
 
@@ -86,34 +67,8 @@ def sentence(f: dict) -> str:
         on = "its"
     tail = (f", explains {share:.0%} of {on} held-out residual power" if share is not None else "")
     rmse = f" (RMSE without → with it: {_fmt(rb)} → {_fmt(ra, 'N·m')})"
-    if e == "coulomb_friction":
-        what = f"Coulomb friction missing, {_fmt(d.get('change_fc', p.get('fc', float('nan'))), 'N·m')}"
-    elif e == "viscous_friction":
-        what = f"viscous friction missing, {_fmt(d.get('change_fv', p.get('fv', float('nan'))), 'N·m·s/rad')}"
-    elif e == "stribeck_friction":
-        what = (f"low-speed (Stribeck) friction, fs−fc = {_fmt(p['fs_minus_fc'], 'N·m')} "
-                f"below vs = {_fmt(p['vs'], 'rad/s')}")
-    elif e == "position_ripple":
-        a1, a2 = d.get("amplitude_1q", 0.0), d.get("amplitude_2q", 0.0)
-        main, other = ((a2, "2q"), (a1, "1q")) if a2 >= a1 else ((a1, "1q"), (a2, "2q"))
-        what = (f"position-dependent torque ripple, {_fmt(main[0], 'N·m')} at {main[1]} "
-                f"({_fmt(other[0], 'N·m')} at {other[1]})")
-        if main[1] == "1q":
-            what += " — 1q-periodic, which is also what a link mass/COM error looks like"
-    elif e == "rotor_inertia":
-        what = f"unmodelled (rotor) inertia, {_fmt(d.get('change_inertia', float('nan')), 'kg·m²')}"
-    elif e == "payload":
-        c = ", ".join(_fmt(x) for x in p["com"])
-        what = f"payload on the last link, {_fmt(p['mass'], 'kg')} at com ({c}) m"
-    elif e == "torque_offset":
-        what = f"torque measurement offset, {_fmt(d.get('change_offset', p['offset']), 'N·m')}"
-    elif e == "torque_scale":
-        what = (f"torque gain error, measured = {p['scale']:.4g} × model torque (a sensor/drive gain, or "
-                f"link inertial parameters off by about that factor)")
-    elif e == "time_delay":
-        what = f"torque measurement lags the motion by {_fmt(p['delay'] * 1e3, 'ms')}"
-    else:
-        what = e
+    dg = _diagnosis(e)
+    what = dg.finding(p, d, _fmt) if dg is not None and dg.finding is not None else e
     return f"{who}: {what}{tail}{rmse}."
 
 
