@@ -7,14 +7,8 @@ import json
 import numpy as np
 import pytest
 from cobot_observer.detection.calibrate import calibrate_residuals
-from cobot_observer.detection.campaign import (
-    OBSERVERS,
-    load_campaign,
-    min_detectable_force,
-    roc,
-    run_statistics,
-    truth_params,
-)
+from cobot_observer.detection.campaign_spec import OBSERVERS, load_campaign, truth_params
+from cobot_observer.detection.campaign_stats import min_detectable_force, roc, run_statistics
 from cobot_observer.cli import main
 from cobot_observer_core import load_model
 from cobot_observer_core.params import load_params
@@ -165,7 +159,7 @@ def test_run_statistics_roc_and_min_force_on_known_signals():
 
 def test_committed_specs_expand():
     from cobot_observer.build import REPO
-    from cobot_observer.detection.campaign import expand
+    from cobot_observer.detection.campaign_spec import expand
     for name, runs, free in (("campaign_small.json", 18, 2), ("campaign_full.json", 504, 24)):
         sp = load_campaign(REPO / "models" / "scenarios" / name)
         rs = expand(sp, ("plant", "observer"))

@@ -7,7 +7,9 @@ import shlex
 def _cmd_campaign(a) -> int:
     from pathlib import Path
 
-    from ..detection.campaign import LABELS, OBSERVERS, run_campaign
+    from ..detection.campaign import run_campaign
+    from ..detection.campaign_report import LABELS
+    from ..detection.campaign_spec import OBSERVERS
     from ..errors import UserError
     if Path(a.out).exists() and not Path(a.out).is_dir():
         raise UserError(f"--out {a.out} exists and is not a folder")

@@ -2,7 +2,11 @@
 
 observe.py          the observer over a recording -> residual.csv, summary.json (``observe``)
 calibrate.py        per-joint thresholds from collision-free recordings (``calibrate``)
-campaign.py         many co-simulations on Dask: thresholds, ROC, minimum force (``campaign``)
+campaign.py         many co-simulations on Dask: thresholds, ROC, minimum force (``campaign``); its parts:
+  campaign_spec.py    the spec and its expansion into runs
+  campaign_runs.py    executing the runs on Dask (resumable)
+  campaign_stats.py   thresholds, detection statistics, ROC, minimum detectable force
+  campaign_report.py  results.csv, plots, report.md
 collision_force.py  the paper's Table 3: peak contact force vs TCP speed (``collision-force``)
 """
 from .calibrate import calibrate_recordings
