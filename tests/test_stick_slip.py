@@ -10,11 +10,11 @@ import pytest
 pytest.importorskip("dartpy")
 
 from cobot_observer.build import REPO, build_fmu, model_files  # noqa: E402
-from cobot_observer.fmu_host import FmuInstance  # noqa: E402
+from cobot_observer.cosim.fmu_host import FmuInstance  # noqa: E402
 from cobot_observer_core import ModelError, load_model  # noqa: E402
 from cobot_observer_core import effects as fx  # noqa: E402
 from cobot_observer_core.dart_arm import DartArm  # noqa: E402
-from cobot_observer_core.params import load_params, params_from_dict  # noqa: E402
+from cobot_observer_core.params import load_params  # noqa: E402
 from cobot_observer_core.plant import P2P, Plant, Trajectory  # noqa: E402
 from cobot_observer_core.stick_slip import StickSlip  # noqa: E402
 
@@ -139,7 +139,7 @@ def test_plant_with_stick_slip_truth_differs_from_the_observers_law():
 
 
 def test_campaign_truth_can_be_a_parameter_file_of_its_own(tmp_path):
-    from cobot_observer.campaign import load_campaign, truth_params
+    from cobot_observer.detection.campaign_spec import load_campaign, truth_params
     sp = load_campaign(REPO / "models" / "scenarios" / "campaign_small.json")
     assert sp["truth"]["params"] == "../cobot6r/plant_stick_slip.json"
     p = load_params(truth_params(sp, tmp_path))
@@ -199,7 +199,7 @@ def test_plant_fmu_outputs_the_command_and_validates(stick_plant_fmu):
 
 
 def test_identify_and_diagnose_refuse_a_plant_only_file_with_one_clear_error(tmp_path):
-    from cobot_observer.diagnose import diagnose
+    from cobot_observer.diagnosis.pipeline import diagnose
     from cobot_observer.identify import identify
     urdf, params = IIWA / "iiwa14.urdf", IIWA / "plant_stick_slip.json"
     with pytest.raises(ModelError, match="plant-only effect.*lugre_friction on iiwa_joint_1"):

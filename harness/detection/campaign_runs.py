@@ -19,7 +19,7 @@ def run_one(run: dict, plant_fmu: str, observer_fmu: str) -> dict:
     """One co-simulation (executes on a worker): residuals of both observers + ground truth."""
     from cobot_observer_core.filters import lowpass_offline
 
-    from .cosim import ObserverSpec, run_cosim
+    from ..cosim import ObserverSpec, run_cosim
     t0 = time.perf_counter()
     specs = [ObserverSpec(name, Path(observer_fmu), run["observers"][name]) for name in OBSERVERS]
     res = run_cosim(Path(plant_fmu), run["plant"], specs, run["step"], run["stop_time"])
