@@ -27,6 +27,30 @@ SUFFIXES = ("_pos", "_neg")
 
 
 @dataclass
+class ModelParts:
+    """What the effects of a parameter file add up to, per joint: filled by :meth:`Effect.apply`
+    and read by ``model.load_model`` (observer model), the plant (what it simulates) and the
+    compiled kernel (what it can evaluate)."""
+
+    n: int
+    friction: list = field(default_factory=list)      # per joint: [(FrictionEffect, values)]
+    plant_only: list = field(default_factory=list)    # per joint: [(plant-only effect, values)]
+    rotor_inertia: np.ndarray | None = None
+    payload: tuple[float, list[float]] | None = None
+    torque_offset: np.ndarray | None = None
+    torque_scale: np.ndarray | None = None
+    time_delay: np.ndarray | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        n = self.n
+        self.friction = [[] for _ in range(n)]
+        self.plant_only = [[] for _ in range(n)]
+        self.rotor_inertia, self.torque_offset = np.zeros(n), np.zeros(n)
+        self.torque_scale, self.time_delay = np.ones(n), np.zeros(n)
+
+
+@dataclass
 class RegressorContext:
     """Signals an effect's regressor may need (arrays of shape (N, n))."""
 
@@ -97,6 +121,11 @@ class Effect:
     default: Mapping[str, float] = field(default_factory=dict)  # neutral values
     plant_only: bool = False       # the plant simulates it; the observer's model cannot express it
     diagnosis: Diagnosis | None = None  # a candidate of the sim-to-real diagnosis (None: not one)
+    compiled: bool = True          # the observer's compiled kernel evaluates it (False: numpy step)
+
+    def apply(self, parts: ModelParts, idx: list[int], values: Mapping[str, object]) -> None:
+        """Add this effect (joints ``idx``, 0-based) to what the model is made of."""
+        raise NotImplementedError(f"effect '{self.name}' does not say how it enters the model")
 
     # ---- parameter handling -------------------------------------------------
     def parameter_names(self, parameters: Mapping[str, object]) -> list[str]:
@@ -196,6 +225,9 @@ class FrictionEffect(Effect):
     """
 
     law: Callable[..., Branch] | None = None
+
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        parts.friction[idx[0]].append((self, values))
 
     def branch(self, values: Mapping[str, float], sign: int) -> Branch:
         return self.law(float(sign), **self.branch_values(values, sign))
@@ -351,6 +383,10 @@ class StickSlipFriction(Effect):
     observer's ``friction_torque`` (and the compiled kernel) never include it.
     """
 
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        parts.plant_only[idx[0]].append((self, values))
+        parts.notes.append(f"{self.name} is plant-only (not in the observer's friction)")
+
     def check_values(self, values: dict, where: str) -> None:
         super().check_values(values, where)
         if values["fs"] < values["fc"]:
@@ -395,6 +431,9 @@ register(StickSlipFriction(
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RotorInertia(Effect):
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        parts.rotor_inertia[idx[0]] += values["inertia"]
+
     def regressor(self, ctx: RegressorContext, j: int, values):
         return {"inertia": ctx.qdd[:, j]}
 
@@ -405,6 +444,9 @@ class Payload(Effect):
 
     ``com`` is in the frame of the child link of the last movable joint.
     """
+
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        parts.payload = (values["mass"], values["com"])
 
     def validate(self, parameters, where):
         if not isinstance(parameters, Mapping):
@@ -430,7 +472,12 @@ class Payload(Effect):
 
 @dataclass(frozen=True)
 class Measurement(Effect):
-    """How the measured torque differs from the drive torque."""
+    """How the measured torque differs from the drive torque (``target``: the ModelParts field)."""
+
+    target: str = ""
+
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        getattr(parts, self.target)[idx] = values[self.params[0]]
 
     def regressor(self, ctx: RegressorContext, j: int, values):
         if self.name == "torque_offset":
@@ -467,7 +514,7 @@ register(Payload(
         parameters=_payload_parameters)))
 register(Measurement(
     "torque_offset", ("offset",), {"offset": NM}, "measured torque = torque + offset",
-    kind="measurement", default={"offset": 0.0},
+    kind="measurement", target="torque_offset", default={"offset": 0.0},
     diagnosis=Diagnosis(
         "offset", changes=("offset",),
         motions=(Motion(10, "move {j} through both velocity directions (qd must change sign)",
@@ -477,7 +524,7 @@ register(Measurement(
         parameters=lambda p, unc, fmt, pm: pm("offset"))))
 register(Measurement(
     "torque_scale", ("scale",), {"scale": "1"}, "measured torque = scale * torque",
-    kind="measurement", bounds={"scale": (1e-3, 1e3)}, default={"scale": 1.0},
+    kind="measurement", target="torque_scale", bounds={"scale": (1e-3, 1e3)}, default={"scale": 1.0},
     diagnosis=Diagnosis(
         "scale", changes=("scale",),
         motions=(Motion(30, "move {j} at several constant speeds under different loads/poses, so that its "
@@ -488,7 +535,7 @@ register(Measurement(
         parameters=lambda p, unc, fmt, pm: pm("scale"))))
 register(Measurement(
     "time_delay", ("delay",), {"delay": "s"}, "measured torque lags the motion by delay",
-    kind="measurement", bounds={"delay": (0.0, 10.0)}, default={"delay": 0.0},
+    kind="measurement", target="time_delay", compiled=False, bounds={"delay": (0.0, 10.0)}, default={"delay": 0.0},
     diagnosis=Diagnosis(
         "delay", per_joint=False,
         motions=(Motion(70, "excite with faster motion (higher harmonics), where a lag and an inertia "

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from . import effects as fx
 from .observer import MomentumObserver
 
 SOURCE = Path(__file__).with_name("observer_kernel.c")
@@ -84,9 +85,12 @@ def load_library(path: str | Path) -> ctypes.CDLL:
 
 
 def unsupported(observer: MomentumObserver) -> str | None:
-    """Why this observer cannot run compiled (None: it can)."""
-    if observer._delay is not None:
-        return "time_delay effects (delay line) run on the numpy path only"
+    """Why this observer cannot run compiled (None: it can): an effect the registry marks as not
+    compiled (``Effect.compiled``) that is active, i.e. not at its neutral values."""
+    for e in observer.model.params.effects:
+        spec = fx.EFFECTS[e.effect]
+        if not spec.compiled and any(e.parameters.get(k) != v for k, v in spec.default.items()):
+            return f"{spec.name} effects run on the numpy path only (the kernel does not evaluate them)"
     d = observer.dynamics.data
     n = observer.n
     for name in ("M", "C"):

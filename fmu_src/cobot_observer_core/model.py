@@ -232,11 +232,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
                          f"movable joints are {names} ({n} joints)")
     urdf_joints = read_urdf_joints(urdf_path)
 
-    friction: list[list] = [[] for _ in range(n)]
-    plant_only: list[list] = [[] for _ in range(n)]
-    rotor = np.zeros(n)
-    offset, scale, delay = np.zeros(n), np.ones(n), np.zeros(n)
-    payload = None
+    parts = fx.ModelParts(n)            # what the effects add up to (each effect says how: Effect.apply)
     given = {(e.effect, e.joint) for e in params.effects}
     sources = []
     for j, name in enumerate(names):
@@ -244,10 +240,10 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         if uj is None:
             continue
         if uj.friction and ("coulomb_friction", name) not in given:
-            friction[j].append((fx.EFFECTS["coulomb_friction"], {"fc": uj.friction}))
+            fx.EFFECTS["coulomb_friction"].apply(parts, [j], {"fc": uj.friction})
             sources.append(f"{name}: coulomb_friction fc={uj.friction} from URDF <dynamics>")
         if uj.damping and ("viscous_friction", name) not in given:
-            friction[j].append((fx.EFFECTS["viscous_friction"], {"fv": uj.damping}))
+            fx.EFFECTS["viscous_friction"].apply(parts, [j], {"fv": uj.damping})
             sources.append(f"{name}: viscous_friction fv={uj.damping} from URDF <dynamics>")
 
     for e in params.effects:
@@ -256,24 +252,11 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
             raise ModelError(f"parameter file: effect '{e.effect}' names joint '{e.joint}', "
                              f"which is not a movable joint of the URDF ({names})")
         idx = list(range(n)) if e.joint is None else [names.index(e.joint)]
-        p = e.parameters
-        if spec.plant_only:
-            plant_only[idx[0]].append((spec, p))
-            sources.append(f"{e.joint}: {spec.name} is plant-only (not in the observer's friction)")
-        elif isinstance(spec, fx.FrictionEffect):
-            friction[idx[0]].append((spec, p))
-        elif spec.name == "rotor_inertia":
-            rotor[idx[0]] += p["inertia"]
-        elif spec.name == "payload":
-            payload = (p["mass"], p["com"])
-        elif spec.name == "torque_offset":
-            offset[idx] = p["offset"]
-        elif spec.name == "torque_scale":
-            scale[idx] = p["scale"]
-        elif spec.name == "time_delay":
-            delay[idx] = p["delay"]
-        else:  # pragma: no cover - registry and model must grow together
-            raise ModelError(f"effect '{spec.name}' is registered but not handled by the model")
+        before = len(parts.notes)
+        spec.apply(parts, idx, e.parameters)
+        sources.extend(f"{e.joint}: {note}" for note in parts.notes[before:])
+    friction, plant_only, rotor, payload = parts.friction, parts.plant_only, parts.rotor_inertia, parts.payload
+    offset, scale, delay = parts.torque_offset, parts.torque_scale, parts.time_delay
 
     dyn = RigidBodyModel(urdf_path, rotor_inertia=rotor, payload=payload)
     obs = params.observer
