@@ -391,3 +391,38 @@ def test_fmu_with_command_inputs_equals_offline_and_acknowledge_releases(models,
     released = not inst.fmu.getBoolean(cvr)[0]
     inst.close()
     assert held and released
+
+
+@pytest.mark.parametrize("link", [3, 4, 5])
+def test_force_estimate_from_a_dart_plant_contact_on_three_links(link):
+    """A known force at the distal end of link 3, 4 or 5 of the DART plant holding a pose (not the
+    TCP: cobot6r's tool0 lies on joint 6's axis, where a force gives joint 6 no torque, so such a
+    contact isolates to link 5):
+    the offline observer's F_est (from the measured torques only) recovers it within 3 %. Contact
+    levels low enough that the contact joint is isolated, no widening (the arm rests)."""
+    import pinocchio as pin
+    from cobot_observer.build import model_files
+    from cobot_observer_core.params import load_params
+    urdf, pfile = model_files("cobot6r")
+    p = load_params(pfile)
+    p.observer.update({"thresholds": 0.5, "contact_thresholds": 0.1, "standstill_margin": 0.0})
+    m = load_model(urdf, p)
+    plant = Plant(m, friction=False)
+    plant.reset_state(Q0)
+    plant.traj = Trajectory(P2P, Q0.copy(), Q0.copy(), t_start=0.0, duration=1.0)
+    pm = m.dynamics.model
+    if link < m.n:           # the next joint's origin in the frame of the child link of joint `link`
+        child = next(f.name for f in pm.frames if f.parentJoint == link and f.type == pin.FrameType.BODY)
+        point = np.array(pm.jointPlacements[link + 1].translation)
+    else:                    # the TCP frame (the estimator's default), in the last link's frame
+        tcp = MomentumObserver(m).force_estimator.fid
+        child = next(f.name for f in pm.frames if f.parentJoint == link and f.type == pin.FrameType.BODY)
+        point = np.array(pm.frames[tcp].placement.translation)
+    F = np.array([20.0, -25.0, 15.0])
+    plant.force = (child, point, F / np.linalg.norm(F), float(np.linalg.norm(F)), 0.5, 2.0)
+    t, q, qd, tau, q_d, qd_d, _ = _run(plant, 2.5)
+    res = run_offline(m, t, q, qd, tau)
+    win = (t > 1.2) & (t < 2.4)
+    assert np.all(res.contact_link[win] == link)
+    est = np.median(res.force[win], axis=0)
+    np.testing.assert_allclose(est, F, rtol=0, atol=0.03 * np.linalg.norm(F))
