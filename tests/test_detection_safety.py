@@ -411,13 +411,9 @@ def test_force_estimate_from_a_dart_plant_contact_on_three_links(link):
     plant.reset_state(Q0)
     plant.traj = Trajectory(P2P, Q0.copy(), Q0.copy(), t_start=0.0, duration=1.0)
     pm = m.dynamics.model
-    if link < m.n:           # the next joint's origin in the frame of the child link of joint `link`
-        child = next(f.name for f in pm.frames if f.parentJoint == link and f.type == pin.FrameType.BODY)
-        point = np.array(pm.jointPlacements[link + 1].translation)
-    else:                    # the TCP frame (the estimator's default), in the last link's frame
-        tcp = MomentumObserver(m).force_estimator.fid
-        child = next(f.name for f in pm.frames if f.parentJoint == link and f.type == pin.FrameType.BODY)
-        point = np.array(pm.frames[tcp].placement.translation)
+    # the next joint's origin, in the frame of the child link of joint `link`
+    child = next(f.name for f in pm.frames if f.parentJoint == link and f.type == pin.FrameType.BODY)
+    point = np.array(pm.jointPlacements[link + 1].translation)
     F = np.array([20.0, -25.0, 15.0])
     plant.force = (child, point, F / np.linalg.norm(F), float(np.linalg.norm(F)), 0.5, 2.0)
     t, q, qd, tau, q_d, qd_d, _ = _run(plant, 2.5)
