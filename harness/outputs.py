@@ -19,6 +19,7 @@ def staged_output(out_dir: str | Path) -> Iterator[Path]:
     On any exception nothing in ``out_dir`` is created or changed.
     """
     out_dir = Path(out_dir)
+    check_output_dir(out_dir)         # the commands check this before computing; library callers here
     parent = out_dir.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".partial", dir=parent))
@@ -56,3 +57,44 @@ def _jsonable(x):
 
 def write_json(path: Path, obj) -> None:
     Path(path).write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
+
+
+def _writable_ancestor(path: Path) -> tuple[Path, bool]:
+    """The nearest existing ancestor of ``path`` and whether new entries can be created in it."""
+    p = path.absolute()
+    while not p.exists():
+        p = p.parent
+    return p, p.is_dir() and os.access(p, os.W_OK | os.X_OK)
+
+
+def check_output_dir(out_dir: str | Path, flag: str = "--out") -> None:
+    """Raise :class:`UserError` unless ``out_dir`` is (or can become) a writable folder.
+
+    Called before a command computes anything: an existing file in the way, a file
+    among its parents or a folder without write permission is one clear error.
+    """
+    from .errors import UserError
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{flag} {out} exists and is a file, not a folder; give a folder path "
+                        "(or remove the file)")
+    base, ok = _writable_ancestor(out)
+    if not base.is_dir():
+        raise UserError(f"{flag} {out}: {base} is a file, so no folder can be made below it")
+    if not ok or (out.is_dir() and not os.access(out, os.W_OK | os.X_OK)):
+        raise UserError(f"{flag} {out}: no permission to write in {out if out.is_dir() else base}")
+
+
+def check_output_file(path: str | Path, flag: str = "--out") -> None:
+    """Raise :class:`UserError` unless ``path`` can be written as a file."""
+    from .errors import UserError
+
+    out = Path(path)
+    if out.is_dir():
+        raise UserError(f"{flag} {out} is a folder; give the path of the file to write")
+    base, ok = _writable_ancestor(out.parent)
+    if not base.is_dir():
+        raise UserError(f"{flag} {out}: {base} is a file, so {out} cannot be made below it")
+    if not ok or (out.exists() and not os.access(out, os.W_OK)):
+        raise UserError(f"{flag} {out}: no permission to write it")

@@ -65,22 +65,22 @@ class Recording:
 
 
 def _joint_count(header: list[str], where: str) -> int:
+    """The joint count n = the largest index of any q[i], qd[i], tau[i] column; every one of
+    q[1..n], qd[1..n], tau[1..n] must be there (a missing one is named)."""
     idx: dict[str, set[int]] = {"q": set(), "qd": set(), "tau": set()}
     for h in header:
         m = _COL.match(h.strip())
         if m:
             idx[m.group(1)].add(int(m.group(2)))
-    counts = {k: len(v) for k, v in idx.items()}
-    n = counts["q"]
-    for k, v in idx.items():
-        if v and v != set(range(1, max(v) + 1)):
-            raise RecordingError(f"{where}: columns {k}[i] are not numbered 1..{max(v)} "
-                                 f"(found {sorted(v)})")
+    n = max((max(v) for v in idx.values() if v), default=0)
     if n == 0:
-        raise RecordingError(f"{where}: no q[1..n] columns (header must be time,q[1..n],qd[1..n],tau[1..n])")
-    for k in ("qd", "tau"):
-        if counts[k] != n:
-            raise RecordingError(f"{where}: {n} q columns but {counts[k]} {k} columns")
+        raise RecordingError(f"{where}: no q[1..n], qd[1..n], tau[1..n] columns "
+                             "(header must be time,q[1..n],qd[1..n],tau[1..n])")
+    missing = [f"{k}[{i}]" for k in ("q", "qd", "tau") for i in range(1, n + 1) if i not in idx[k]]
+    if missing:
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        raise RecordingError(f"{where}: missing column{'s' if len(missing) > 1 else ''} {shown} "
+                             f"(a {n}-joint recording needs q[1..{n}], qd[1..{n}], tau[1..{n}])")
     return n
 
 
@@ -169,18 +169,65 @@ def observe_recording(model, rec: Recording):
                        **({} if cmd is None else {"q_d": cmd[0], "qd_d": cmd[1]}))
 
 
+#: a run of identical samples at least this long (and this many rows) is "frozen"
+FROZEN_SECONDS, FROZEN_ROWS = 0.1, 10
+#: a time step this many times the median one is a gap
+GAP_FACTOR = 5.0
+
+
 def plausibility_warnings(rec: Recording) -> list[str]:
-    """Hints that a recording is in degrees (or otherwise not SI)."""
+    """What makes a recording suspicious: degrees instead of radians, gaps, frozen samples."""
+    return [m for _, m in plausibility_problems(rec)]
+
+
+def plausibility_problems(rec: Recording) -> list[tuple[str, str]]:
+    """(kind, message) per problem; kind "degrees" is severe enough for the fitting tools to refuse
+    the data (:func:`refuse_implausible`), "gap" and "frozen" are warnings."""
     out = []
     qmax = float(np.max(np.abs(rec.q)))
     if qmax > 4 * math.pi:
-        out.append(f"{rec.path}: |q| reaches {qmax:.1f}, more than 2 turns; are the angles "
-                   "in degrees? The format wants radians")
+        j = int(np.argmax(np.max(np.abs(rec.q), axis=0)))
+        out.append(("degrees", f"{rec.path}: |q[{j + 1}]| reaches {qmax:.1f}, more than 2 turns; are the "
+                    "angles in degrees? The format wants radians"))
     qdmax = float(np.max(np.abs(rec.qd)))
     if qdmax > 30.0:
-        out.append(f"{rec.path}: |qd| reaches {qdmax:.1f} rad/s; is the velocity in deg/s? "
-                   "The format wants rad/s")
+        out.append(("degrees", f"{rec.path}: |qd| reaches {qdmax:.1f} rad/s; is the velocity in deg/s? "
+                    "The format wants rad/s"))
+    dt = np.diff(rec.time)
+    if len(dt) >= 2:
+        med = float(np.median(dt))
+        gaps = np.flatnonzero(dt > GAP_FACTOR * med)
+        if len(gaps):
+            k = int(gaps[np.argmax(dt[gaps])])
+            out.append(("gap", f"{rec.path}: {len(gaps)} gap(s) in time longer than {GAP_FACTOR:g}x the median "
+                        f"step {med:.3g} s, the longest {dt[k]:.3g} s after t={rec.time[k]:.6g} s"))
+    x = np.hstack([rec.q, rec.qd, rec.tau])
+    same = np.all(np.diff(x, axis=0) == 0, axis=1)       # row k+1 equals row k in every signal
+    if same.any():
+        # longest run of repeated rows
+        edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        lengths = ends - starts
+        i = int(np.argmax(lengths))
+        a, b = int(starts[i]), int(ends[i])
+        span = float(rec.time[b] - rec.time[a])
+        if lengths[i] >= FROZEN_ROWS and span >= FROZEN_SECONDS:
+            out.append(("frozen", f"{rec.path}: q, qd and tau do not change for {lengths[i] + 1} samples "
+                        f"({span:.3g} s from t={rec.time[a]:.6g} s); a frozen sensor or a logger "
+                        "repeating its last value?"))
     return out
+
+
+def refuse_implausible(recs: list[Recording], force: bool, tool: str) -> None:
+    """The fitting tools (identify, diagnose, calibrate) refuse data that are probably not SI
+    (angles beyond two turns, speeds beyond 30 rad/s) unless ``--force``."""
+    if force:
+        return
+    for rec in recs:
+        for kind, msg in plausibility_problems(rec):
+            if kind == "degrees":
+                raise RecordingError(f"{msg}; {tool} refuses such data (convert it, or pass --force to "
+                                     "use it as it is)")
 
 
 def warn(messages: list[str]) -> None:

@@ -32,6 +32,8 @@ def _command_line(a) -> str:
     parts += ["--margin", f"{a.margin:g}", "--rest-weight", f"{a.rest_weight:g}"]
     if a.standstill_velocity is not None:
         parts += ["--standstill-velocity", f"{a.standstill_velocity:g}"]
+    if a.force:
+        parts.append("--force")
     parts += ["--out", q(str(a.out)), "--report", q(str(a.report))]
     return " ".join(parts)
 
@@ -58,19 +60,23 @@ def _cmd_calibrate(a) -> int:
     if a.report and Path(a.report).exists() and not Path(a.report).is_dir():
         raise UserError(f"--report {a.report} exists and is not a folder")
     params, model = C.load_inputs(a.urdf, a.params)
+    # every recording read and checked before any computation
+    recs = C.read_all(model, a.recordings, a.force)
+    held_recs = C.read_all(model, a.held_out or [], a.force)
+    push_recs = C.read_all(model, a.pushes or [], a.force)
     if a.standstill_velocity is not None:
         if not a.standstill_velocity > 0:
             raise UserError(f"--standstill-velocity must be > 0, got {a.standstill_velocity}")
         params.observer["standstill_velocity"] = a.standstill_velocity
         model = load_model(a.urdf, params)
-    cal, cal_obs = C.calibrate_recordings(model, a.recordings, a.margin, a.rest_weight)
+    cal, cal_obs = C.calibrate_recordings(model, a.recordings, a.margin, a.rest_weight, recs)
     new = C.calibrated_params(params, cal)
     model_cal = load_model(a.urdf, new)
-    cal_check = C.validate(model_cal, C.observe_all(model_cal, a.recordings, "check"), None)
-    held_obs = C.observe_all(model_cal, a.held_out or [], "held-out")
+    cal_check = C.validate(model_cal, C.observe_all(model_cal, a.recordings, "check", recs), None)
+    held_obs = C.observe_all(model_cal, a.held_out or [], "held-out", held_recs)
     held = C.validate(model_cal, held_obs, None)
     bursts = C.BurstSettings()
-    push_obs = C.observe_all(model_cal, a.pushes or [], "pushes")
+    push_obs = C.observe_all(model_cal, a.pushes or [], "pushes", push_recs)
     pushes = C.validate(model_cal, push_obs, bursts)
 
     if a.report:
@@ -135,4 +141,6 @@ def register(sub) -> None:
     p.add_argument("--pushes", action="append", metavar="RECORDING",
                    help="arm holding a pose while pushed: every torque burst must be flagged (repeatable)")
     p.add_argument("--report", metavar="DIR", help="write report.md, calibration.json and plots here")
-    p.set_defaults(func=_cmd_calibrate)
+    p.add_argument("--force", action="store_true",
+                   help="use recordings that look implausible (angles beyond two turns: degrees?)")
+    p.set_defaults(func=_cmd_calibrate, out_is_file=True)

@@ -23,7 +23,7 @@ def _cmd(a) -> int:
 def register(sub) -> None:
     p = sub.add_parser("collision-force", help="Table 3: peak contact force vs TCP speed, threshold, "
                        "friction compensation and direction")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="output folder (forces.csv, table3.md, force_vs_speed.png)")
     p.add_argument("--quick", action="store_true", help="reduced sweep (2 speeds, 2 thresholds, 2 directions, 1 rep)")
     p.add_argument("--reps", type=int, help="repetitions per cell (default 10, quick 1)")
     p.add_argument("--workers", type=int, default=2, help="parallel processes")

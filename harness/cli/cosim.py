@@ -22,10 +22,10 @@ def _cmd_cosim(a) -> int:
 def register(sub) -> None:
     p = sub.add_parser("cosim", help="co-simulate ArmPlant + CollisionObserver FMUs for a scenario")
     p.add_argument("scenario", help="scenario JSON (models/scenarios/)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="output folder (result.csv, summary.json, system.ssp, plots)")
     p.add_argument("--stop-time", type=float, help="override the scenario's stop time [s]")
     p.add_argument("--step", type=float, help="override the communication step [s]")
-    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG plots (faster; the CSV/JSON outputs are the same)")
     p.add_argument("--ssp-check", action="store_true",
                    help="also simulate the written system.ssp with fmpy's SSP master and compare")
     p.add_argument("--set", action="append", metavar="KEY=JSON",

@@ -12,10 +12,9 @@ import csv
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def _cmd(a) -> int:
+    import numpy as np
     from cobot_observer_core import load_model, run_offline
 
     from ..build import REPO, build, model_files
@@ -85,6 +84,6 @@ def _cmd(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="build the FMUs and run the observer on the bundled default (main job)")
-    p.add_argument("--out", default="out/demo")
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--build", default="build", help="where the FMUs go (default build/)")
     p.set_defaults(func=_cmd)

@@ -12,8 +12,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import UserError
 
 
@@ -46,6 +44,7 @@ def _load_input(path: str, fmu: Path):
         raise UserError(f"{fmu.name} has no q[i] inputs; --input is for the CollisionObserver FMU")
     rec = read_recording(path, n)
     warn(rec.warnings)
+    import numpy as np
     dt = np.diff(rec.time)
     if np.ptp(dt) > 1e-6 * dt.mean() + 1e-12:
         raise UserError(f"recording {path}: time steps vary ({dt.min():g}..{dt.max():g} s); the hosts "
@@ -199,27 +198,28 @@ def register(sub) -> None:
     hs = p.add_subparsers(dest="hosts_command", required=True, metavar="ACTION")
 
     e = hs.add_parser("env", help="print the environment native hosts need (PATH, LD_PRELOAD)")
-    e.add_argument("--shell", choices=["sh", "powershell", "cmd"], default="sh")
+    e.add_argument("--shell", choices=["sh", "powershell", "cmd"], default="sh",
+                   help="syntax of the printed lines (default sh)")
     e.add_argument("--no-shim", action="store_true", help="preload libpython only (no pyinit shim)")
     e.set_defaults(func=_cmd_env)
 
     r = hs.add_parser("run", help="simulate an FMU or SSP in ecos or libcosim")
-    r.add_argument("host", choices=["ecos", "libcosim"])
+    r.add_argument("host", choices=["ecos", "libcosim"], help="the FMI host to run")
     r.add_argument("system", help=".fmu or .ssp (e.g. the system.ssp written by `cobot-observer cosim`)")
     r.add_argument("--out", required=True, help="output folder (result.csv, host.json, result.png)")
-    r.add_argument("--stop-time", type=float)
+    r.add_argument("--stop-time", type=float, help="simulation end [s] (default: the system's)")
     r.add_argument("--step", type=float, help="communication step [s] (libcosim: whole nanoseconds)")
     r.add_argument("--input", help="recording CSV fed to a CollisionObserver FMU's q, qd, tau inputs")
     r.add_argument("--no-shim", action="store_true", help="ecos: preload libpython only")
     r.set_defaults(func=_cmd_run)
 
     c = hs.add_parser("compare", help="a scenario in our fmpy master, ecos and libcosim: differences")
-    c.add_argument("scenario")
-    c.add_argument("--out", required=True)
+    c.add_argument("scenario", help="scenario JSON (models/scenarios/)")
+    c.add_argument("--out", required=True, help="output folder")
     c.add_argument("--host", action="append", choices=["ecos", "libcosim"], help="default both")
-    c.add_argument("--stop-time", type=float)
-    c.add_argument("--step", type=float)
-    c.add_argument("--no-shim", action="store_true")
+    c.add_argument("--stop-time", type=float, help="override the scenario's stop time [s]")
+    c.add_argument("--step", type=float, help="override the communication step [s]")
+    c.add_argument("--no-shim", action="store_true", help="ecos: preload libpython only (no pyinit shim)")
     c.add_argument("--set", action="append", metavar="KEY=JSON", help="scenario override, as for cosim")
     c.set_defaults(func=_cmd_compare)
 
@@ -228,10 +228,10 @@ def register(sub) -> None:
     x.add_argument("system", nargs="?", help=".fmu or .ssp")
     x.add_argument("--probe", metavar="MODULE",
                    help="instead: a minimal FMU that only imports MODULE (e.g. scipy.interpolate)")
-    x.add_argument("--runs", type=int, default=20)
-    x.add_argument("--stop-time", type=float, default=0.02)
-    x.add_argument("--step", type=float, default=0.001)
-    x.add_argument("--no-shim", action="store_true")
+    x.add_argument("--runs", type=int, default=20, help="how many runs (default 20)")
+    x.add_argument("--stop-time", type=float, default=0.02, help="simulation end of each run [s] (default 0.02)")
+    x.add_argument("--step", type=float, default=0.001, help="communication step [s] (default 0.001)")
+    x.add_argument("--no-shim", action="store_true", help="ecos: preload libpython only (no pyinit shim)")
     x.add_argument("--host", choices=["ecos", "fmpy"], default="ecos",
                    help="fmpy: `python -m fmpy simulate` (a Python host) instead of ecos")
     x.add_argument("--input", help="fmpy: input CSV for the FMU (e.g. a recording for the observer)")

@@ -34,7 +34,8 @@ def _cmd_identify(a) -> int:
         raise UserError("identify needs at least one RECORDING (CSV: time,q[1..n],qd[1..n],tau[1..n])")
     from ..identify.pipeline import identify
     s = identify(a.urdf, a.params, a.recordings, a.out, settings=_settings(a), active=a.model,
-                 plot=not a.no_plot, reference=a.compare, command=command, validate=a.validate or ())
+                 plot=not a.no_plot, reference=a.compare, command=command, validate=a.validate or (),
+                 force=a.force)
     for rec, d in s.get("validation", {}).items():
         print(f"held-out {rec}: residual RMS " + "; ".join(
             f"{v} " + "/".join(f"{x:.3g}" for x in m["rms"].values()) for v, m in d.items()) + " N·m")
@@ -89,7 +90,9 @@ def register(sub) -> None:
     p.add_argument("--validate", action="append", metavar="RECORDING",
                    help="a held-out recording: compare the observer residual without compensation, with "
                         "the identified friction and with --compare (repeatable)")
-    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG plots (faster; the CSV/JSON outputs are the same)")
+    p.add_argument("--force", action="store_true",
+                   help="use recordings that look implausible (angles beyond two turns: degrees?)")
     p.add_argument("--plant-proof", action="store_true",
                    help="generate ramp runs on the bundled cobot6r ArmPlant (friction known), identify "
                         "them and measure the recovered coefficients, curves and residuals into --out")

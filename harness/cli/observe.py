@@ -23,5 +23,5 @@ def register(sub) -> None:
     _add_model_args(p)
     p.add_argument("recording", help="CSV: time,q[1..n],qd[1..n],tau[1..n]")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG plots (faster; the CSV/JSON outputs are the same)")
     p.set_defaults(func=_cmd_observe)

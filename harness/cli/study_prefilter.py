@@ -15,6 +15,6 @@ def _cmd(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("study-prefilter", help="residual vs prefilter tau and friction evaluation point")
-    p.add_argument("--out", required=True)
-    p.add_argument("--stop-time", type=float, default=12.0)
+    p.add_argument("--out", required=True, help="output folder (prefilter.md and plots)")
+    p.add_argument("--stop-time", type=float, default=12.0, help="length of each simulated run [s] (default 12)")
     p.set_defaults(func=_cmd)

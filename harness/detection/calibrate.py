@@ -38,7 +38,7 @@ from scipy.ndimage import median_filter
 
 from ..cosim.metrics import segments
 from .observe import collision_events
-from ..recording import Recording, observe_recording, read_recording, warn
+from ..recording import Recording, observe_recording, read_recording, refuse_implausible, warn
 
 DEFAULT_MARGIN = 1.2
 DEFAULT_REST_WEIGHT = 0.5
@@ -183,12 +183,23 @@ class Observed:
         return Path(self.path).name
 
 
-def observe_all(model: ArmModel, paths: Sequence[str | Path], desc: str = "observer") -> list[Observed]:
-    from ..progress import bar
-    out = []
-    for path in bar(list(paths), desc=desc, unit="recording"):
-        rec = read_recording(path, model.n)
+def read_all(model: ArmModel, paths: Sequence[str | Path], force: bool = False) -> list[Recording]:
+    """Read (and validate) every recording before any is observed; implausible data (degrees?)
+    are refused unless ``force``."""
+    recs = [read_recording(path, model.n) for path in paths]
+    for rec in recs:
         warn(rec.warnings)
+    refuse_implausible(recs, force, "calibrate")
+    return recs
+
+
+def observe_all(model: ArmModel, paths: Sequence[str | Path], desc: str = "observer",
+                recs: Sequence[Recording] | None = None) -> list[Observed]:
+    from ..progress import bar
+    if recs is None:
+        recs = read_all(model, paths, force=True)
+    out = []
+    for path, rec in bar(list(zip(paths, recs)), total=len(recs), desc=desc, unit="recording"):
         out.append(Observed(str(path), rec, observe_recording(model, rec)))
     return out
 
@@ -198,8 +209,9 @@ def file_digest(path: str | Path) -> str:
 
 
 def calibrate_recordings(model: ArmModel, paths: Sequence[str | Path], margin: float = DEFAULT_MARGIN,
-                         rest_weight: float = DEFAULT_REST_WEIGHT) -> tuple[Calibration, list[Observed]]:
-    observed = observe_all(model, paths, "calibration")
+                         rest_weight: float = DEFAULT_REST_WEIGHT,
+                         recs: Sequence[Recording] | None = None) -> tuple[Calibration, list[Observed]]:
+    observed = observe_all(model, paths, "calibration", recs)
     cal = calibrate_residuals([(o.result.r, o.result.rest_weight) for o in observed], model.joint_names,
                               margin, model.settings.standstill_velocity, rest_weight,
                               [f"{o.name} ({len(o.recording)} samples, sha256 {file_digest(o.path)})"

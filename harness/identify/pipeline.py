@@ -37,7 +37,7 @@ from .data import METHODS, JointSamples, Settings, joint_samples, signals
 from .report import report_md, write_table
 from ..outputs import staged_output, write_json
 from ..progress import bar
-from ..recording import read_recording, warn
+from ..recording import read_recording, refuse_implausible, warn
 
 MODELS = ("stribeck_fourier", "coulomb_viscous")
 FRICTION_EFFECTS = ("coulomb_friction", "viscous_friction", "stribeck_friction", "position_ripple",
@@ -302,7 +302,8 @@ def summary_dict(results: list[JointResult], settings: Settings, active: str, re
 
 def identify(urdf, params, recordings, out_dir, *, settings: Settings | None = None,
              active: str = "stribeck_fourier", plot: bool = True, progress: bool = True,
-             quiet: bool = False, reference=None, command: str | None = None, validate=()) -> dict:
+             quiet: bool = False, reference=None, command: str | None = None, validate=(),
+             force: bool = False) -> dict:
     """Identify the friction of every joint that moves; write the outputs; return the summary.
 
     ``validate``: held-out recordings on which the observer residual is compared
@@ -326,6 +327,7 @@ def identify(urdf, params, recordings, out_dir, *, settings: Settings | None = N
     gw = [w for r in recs + held_out for w in r.warnings]
     if not quiet:
         warn(gw)
+    refuse_implausible(recs + held_out, force, "identify")
     paths = [str(p) for p in recordings]
     it = bar(recs, total=len(recs), desc="filter + model torque", unit="rec") if progress else recs
     sigs = [signals(model, rec, s) for rec in it]

@@ -1,0 +1,206 @@
+"""What a new user trips over (issue 17): the command line's help, its errors, implausible data.
+
+Each test here fails on the behaviour the issue reported: a slow ``--help`` with RST markup and
+options without help, an ``--out`` that names a file (an internal error after all the
+computation), a missing column reported as a count mismatch, data in degrees accepted silently.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from cobot_observer.cli import main, make_parser
+from cobot_observer.recording import (plausibility_problems, read_recording, recording_columns,
+                                      write_csv)
+
+HEAVY = ("numpy", "scipy", "matplotlib", "pinocchio", "fmpy", "dartpy", "tqdm", "dask")
+
+
+def _rec(path, n=2, N=300, dt=0.002, scale=1.0):
+    t = np.arange(N) * dt
+    q = scale * 0.3 * np.sin(np.outer(t, np.arange(1, n + 1)))
+    qd = scale * 0.3 * np.arange(1, n + 1) * np.cos(np.outer(t, np.arange(1, n + 1)))
+    write_csv(path, recording_columns(t, q, qd, np.zeros((N, n))))
+    return path
+
+
+def _run(capsys, *args):
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def _one_error(code, err, needle):
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("cobot-observer: error:"), err
+    assert needle in lines[0], err
+
+
+# ---------------------------------------------------------------------------------------------
+# point 6: --help fast (lazy imports), plain text, every option explained
+# ---------------------------------------------------------------------------------------------
+def test_help_imports_nothing_heavy_and_is_fast():
+    code = ("import sys, time; t = time.perf_counter()\n"
+            "from cobot_observer.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            f"print('HEAVY', sorted(m for m in {HEAVY!r} if m in sys.modules))")
+    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert cp.returncode == 0, cp.stderr
+    assert "HEAVY []" in cp.stdout, cp.stdout.splitlines()[-1]
+    exe = os.path.join(os.path.dirname(sys.executable), "cobot-observer")
+    if not os.path.exists(exe):
+        pytest.skip("console script not installed next to the interpreter")
+    best = float("inf")
+    for _ in range(3):                      # best of three: the machine may be busy
+        t0 = time.perf_counter()
+        subprocess.run([exe, "--help"], capture_output=True, check=True, timeout=60)
+        best = min(best, time.perf_counter() - t0)
+    assert best < 1.0, f"cobot-observer --help took {best:.2f} s"
+
+
+def _parsers(ap, path=()):
+    yield path, ap
+    for act in ap._actions:
+        if isinstance(act, argparse._SubParsersAction):
+            for name, sp in act.choices.items():
+                yield from _parsers(sp, path + (name,))
+
+
+def test_every_option_has_help_and_all_text_is_plain():
+    missing, markup = [], []
+    for path, p in _parsers(make_parser()):
+        texts = [p.description or ""]
+        if path:
+            assert p.description, f"cobot-observer {' '.join(path)} has no description"
+        for act in p._actions:
+            if isinstance(act, (argparse._HelpAction, argparse._SubParsersAction)):
+                texts += [c.help or "" for c in getattr(act, "_choices_actions", [])]
+                continue
+            if not act.help:
+                missing.append(f"{' '.join(path)} {'/'.join(act.option_strings) or act.dest}")
+            texts.append(act.help or "")
+        markup += [f"{' '.join(path)}: {t!r}" for t in texts if "``" in t or ":func:" in t or ":class:" in t]
+    assert not missing, f"options without help: {missing}"
+    assert not markup, markup
+
+
+# ---------------------------------------------------------------------------------------------
+# point 4: user errors are one line, exit 2, before the computation
+# ---------------------------------------------------------------------------------------------
+def test_out_that_is_a_file_is_refused_before_any_computation(tmp_path, planar2r, capsys, monkeypatch):
+    import importlib
+    obs = importlib.import_module("cobot_observer.detection.observe")
+    monkeypatch.setattr(obs, "observe", lambda *a, **k: pytest.fail("computed before checking --out"))
+    rec = _rec(tmp_path / "r.csv")
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder")
+    code, _, err = _run(capsys, "observe", "--urdf", planar2r, rec, "--out", taken)
+    _one_error(code, err, "exists and is a file")
+    assert taken.read_text() == "not a folder"
+    code, _, err = _run(capsys, "observe", "--urdf", planar2r, rec, "--out", taken / "sub")
+    _one_error(code, err, "is a file")
+
+
+def test_out_that_is_a_file_whole_run(tmp_path, planar2r, capsys):
+    """Without stubs: the real command used to end in 'internal error: FileExistsError', exit 3."""
+    rec = _rec(tmp_path / "r.csv")
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    code, _, err = _run(capsys, "observe", "--urdf", planar2r, rec, "--out", taken, "--no-plot")
+    _one_error(code, err, "--out")
+    assert "internal error" not in err
+
+
+def test_unwritable_out_folder_is_refused(tmp_path, planar2r, capsys, monkeypatch):
+    import cobot_observer.outputs as outputs
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real = os.access
+    # as root every folder is writable: emulate a folder without write permission
+    monkeypatch.setattr(outputs.os, "access",
+                        lambda p, mode, *a, **k: False if str(p) == str(locked) else real(p, mode, *a, **k))
+    rec = _rec(tmp_path / "r.csv")
+    code, _, err = _run(capsys, "observe", "--urdf", planar2r, rec, "--out", locked / "o")
+    _one_error(code, err, "no permission")
+    code, _, err = _run(capsys, "calibrate", "--urdf", planar2r, rec, "--out", locked / "c.json")
+    _one_error(code, err, "no permission")
+
+
+def test_missing_column_is_named(tmp_path, planar2r, capsys):
+    rec = _rec(tmp_path / "r.csv", n=2)
+    lines = rec.read_text().splitlines()
+    head = lines[0].split(",")
+    drop = head.index("tau[2]")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(",".join(x for i, x in enumerate(ln.split(",")) if i != drop) for ln in lines))
+    code, _, err = _run(capsys, "observe", "--urdf", planar2r, bad, "--out", tmp_path / "o")
+    _one_error(code, err, "missing column tau[2]")
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_tau6_of_six_joints_is_named(tmp_path):
+    rec = _rec(tmp_path / "r6.csv", n=6)
+    lines = rec.read_text().splitlines()
+    drop = lines[0].split(",").index("tau[6]")
+    bad = tmp_path / "bad6.csv"
+    bad.write_text("\n".join(",".join(x for i, x in enumerate(ln.split(",")) if i != drop) for ln in lines))
+    with pytest.raises(Exception, match=r"missing column tau\[6\]"):
+        read_recording(bad)
+
+
+# ---------------------------------------------------------------------------------------------
+# point 3 (data): plausibility warnings, and the fitting tools refuse degrees unless --force
+# ---------------------------------------------------------------------------------------------
+def test_plausibility_finds_degrees_gaps_and_frozen_samples(tmp_path):
+    good = read_recording(_rec(tmp_path / "g.csv"))
+    assert plausibility_problems(good) == []
+    deg = read_recording(_rec(tmp_path / "d.csv", scale=100.0))
+    assert "degrees" in [k for k, _ in plausibility_problems(deg)]
+    N, n = 400, 2
+    t = np.arange(N) * 0.01
+    t[200:] += 0.5                                           # a 0.5 s hole
+    q = 0.3 * np.sin(np.outer(t, [1, 2]))
+    qd = np.cos(np.outer(t, [1, 2]))
+    tau = np.sin(np.outer(t, [3, 4]))
+    q[50:80], qd[50:80], tau[50:80] = q[50], qd[50], tau[50]  # 0.3 s of the same row
+    write_csv(tmp_path / "gf.csv", recording_columns(t, q, qd, tau))
+    kinds = dict(plausibility_problems(read_recording(tmp_path / "gf.csv")))
+    assert set(kinds) == {"gap", "frozen"}, kinds
+    assert "0.51 s" in kinds["gap"] and "30 samples" in kinds["frozen"]
+
+
+@pytest.mark.parametrize("tool", ["identify", "diagnose", "calibrate"])
+def test_fitting_tools_refuse_degrees_unless_forced(tmp_path, planar2r, capsys, tool):
+    rec = _rec(tmp_path / "deg.csv", scale=100.0, N=2000)     # |q| up to 30: degrees
+    out = tmp_path / ("o.json" if tool == "calibrate" else "o")
+    code, _, err = _run(capsys, tool, "--urdf", planar2r, rec, "--out", out)
+    lines = [x for x in err.strip().splitlines() if "warning" not in x]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("cobot-observer: error:"), err
+    assert "degrees" in lines[0] and "--force" in lines[0], err
+    assert not out.exists()
+    # --force: the refusal is gone (the tool may still find the data useless, but not for this reason)
+    code, _, err = _run(capsys, tool, "--urdf", planar2r, rec, "--out", out, "--force")
+    assert "refuses such data" not in err
+
+
+def test_diagnosis_report_and_json_carry_data_warnings(tmp_path, planar2r):
+    from cobot_observer.diagnosis import diagnose
+    N = 3000
+    t = np.arange(N) * 0.01
+    q = 0.8 * np.sin(np.outer(t, [0.7, 1.1]))
+    qd = 0.8 * np.array([0.7, 1.1]) * np.cos(np.outer(t, [0.7, 1.1]))
+    tau = 0.01 * np.random.default_rng(0).standard_normal((N, 2))
+    q[1000:1040], qd[1000:1040], tau[1000:1040] = q[1000], qd[1000], tau[1000]
+    write_csv(tmp_path / "r.csv", recording_columns(t, q, qd, tau))
+    r = diagnose(planar2r, None, [tmp_path / "r.csv"], tmp_path / "d", plot=False, show_progress=False)
+    assert any("do not change" in w for w in r["data_warnings"])
+    assert json.loads((tmp_path / "d" / "diagnosis.json").read_text())["data_warnings"] == r["data_warnings"]
+    assert "data warning" in (tmp_path / "d" / "report.md").read_text()
