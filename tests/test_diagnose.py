@@ -305,3 +305,66 @@ def test_panda_chronological_split_improves_held_out_fit():
     for j in r["joints"]:
         assert after[j] <= before[j] * 1.05, (j, before[j], after[j])
     assert sum(a * a for a in after.values()) < 0.5 * sum(b * b for b in before.values())
+
+
+# ---------------------------------------------------------------------------
+# the report a new user reads (issue 17): order, wording, the acceptance rule, next steps
+# ---------------------------------------------------------------------------
+class _FakeCoulomb:
+    effect, joint, lin_names, nl_names = "coulomb_friction", 0, ["fc"], []
+
+    def parameters(self, lin, nl):
+        return {"fc": 2.0 + float(lin[0])}          # nominal fc = 2: the change is what is tested
+
+
+class _FakeRipple:
+    effect, joint, lin_names, nl_names = "position_ripple", 0, ["b1", "b2", "b3", "b4"], []
+
+    def parameters(self, lin, nl):
+        return {k: float(v) for k, v in zip(self.lin_names, lin)}
+
+
+def test_rule_e_interval_of_the_magnitude_must_exclude_zero():
+    from cobot_observer.diagnosis.selection import magnitude_problem
+    c = _FakeCoulomb()
+    assert "includes zero" in magnitude_problem(c, {"fc": 2.4}, {"fc": 0.3})     # 0.4 ± 0.59
+    assert magnitude_problem(c, {"fc": 3.0}, {"fc": 0.3}) is None                # 1.0 ± 0.59
+    assert magnitude_problem(c, {"fc": 2.4}, {"fc": float("nan")}) is not None
+    r = _FakeRipple()
+    keys = ["b1", "b2", "b3", "b4"]
+    cov = np.diag([0.01, 0.01, 0.25, 0.25])
+    p = {"b1": 0.5, "b2": 0.0, "b3": 0.1, "b4": 0.0}          # 1q resolved (0.5 ± 0.2), 2q not
+    assert magnitude_problem(r, p, {"_cov": (keys, cov, None)}) is None
+    p = {"b1": 0.1, "b2": 0.0, "b3": 0.1, "b4": 0.0}          # neither harmonic resolved
+    assert "includes zero" in magnitude_problem(r, p, {"_cov": (keys, cov, None)})
+
+
+def test_report_orders_findings_defines_rmse_and_gives_next_steps(lab):
+    rec = lab["record"]("two_effects", [
+        {"effect": "viscous_friction", "joint": "j2", "parameters": {"fv": 2.0}},
+        {"effect": "torque_offset", "joint": "j5", "parameters": {"offset": 0.3}}])
+    out = lab["root"] / "report_two"
+    r = diagnose(lab["urdf"], lab["nominal"], [rec], out, plot=False, show_progress=False)
+    found = [(f["effect"], f["joint"]) for f in r["findings"]]
+    assert ("viscous_friction", "j2") in found and ("torque_offset", "j5") in found, found
+    sizes = [f["torque_explained"] for f in r["findings"]]
+    assert sizes == sorted(sizes, reverse=True)
+    md = (out / "report.md").read_text()
+    assert "largest first, by the held-out torque each explains" in md
+    for f in r["findings"]:
+        assert "held-out RMSE of the final model without this effect → with it" in f["explanation"]
+        assert f"explains {f['explanation'].split('explains ')[1].split(' RMS')[0]} RMS" in f["explanation"]
+        # rule (d) in the final model: no joint worse beyond the tolerance the report states
+        assert all(x["with"] - x["without"] <= x["tolerance"] for x in f["worse_within_tolerance"])
+        for x in f["worse_within_tolerance"]:
+            assert f"stays although {x['joint']}'s held-out RMSE rises" in md
+    # the sentences appear in the report in the stated order
+    pos = [md.index(f["explanation"]) for f in r["findings"]]
+    assert pos == sorted(pos)
+    assert "## Next steps" in md
+    assert f"cobot-observer observe --urdf {lab['urdf']} --params {out / 'params.json'}" in md
+    assert f"cobot-observer build --urdf {lab['urdf']} --params {out / 'params.json'}" in md
+    assert r["next_steps"] and json.loads((out / "diagnosis.json").read_text())["next_steps"] == r["next_steps"]
+    assert "(d) no joint's held-out RMSE gets worse" in r["rule"] and "(e)" in r["rule"]
+    # the next step works as written
+    assert main(r["next_steps"][0].split()[1:]) == 0

@@ -24,6 +24,8 @@ def _command(a) -> str:
         parts += ["--compare", str(a.compare)]
     if a.no_plot:
         parts.append("--no-plot")
+    if a.force:
+        parts.append("--force")
     parts += ["--out", str(a.out)]
     return " ".join(shlex.quote(p) for p in parts)
 
@@ -53,7 +55,7 @@ def _cmd_diagnose(a) -> int:
     opt = Options(cutoff=a.cutoff, holdout=a.holdout, alpha=a.alpha, min_gain=a.min_gain,
                   min_rel_gain=a.min_rel_gain, noise_floor=a.noise_floor, max_delay=a.max_delay, effects=effects)
     r = diagnose(a.urdf, a.params, a.recording, a.out, validate=a.validate or [], compare=a.compare, opt=opt,
-                 plot=not a.no_plot, command=_command(a))
+                 plot=not a.no_plot, command=_command(a), force=a.force)
     for f in r["findings"]:
         print(f["explanation"])
     for amb in r["ambiguous"]:
@@ -67,7 +69,10 @@ def _cmd_diagnose(a) -> int:
               + ", ".join(f"{e['recording']} {e['t_start']:.2f}-{e['t_end']:.2f} s" for e in ev))
     print("held-out RMSE [N·m] nominal -> diagnosed: "
           + ", ".join(f"{j} {r['rmse_before'][j]:.3g} -> {r['rmse_after'][j]:.3g}" for j in r["joints"]))
+    for w in r["dropped"]:
+        print(f"dropped in the final refit: {w['effect']} on {w['joint'] or 'the arm'} ({w['reason']})")
     print(f"wrote {a.out}/diagnosis.json, params.json, report.md" + ("" if a.no_plot else " and plots"))
+    print("next: " + "\n      ".join(r["next_steps"][:2]))
     return 0
 
 
@@ -92,5 +97,7 @@ def register(sub) -> None:
     p.add_argument("--max-delay", type=float, default=0.05, help="largest time_delay considered [s] (default 0.05)")
     p.add_argument("--effects", help="comma-separated candidate effects (default: the whole vocabulary)")
     p.add_argument("--compare", help="a parameter file to score on the same held-out data (e.g. published values)")
-    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--force", action="store_true",
+                   help="use recordings that look implausible (angles beyond two turns: degrees?)")
+    p.add_argument("--no-plot", action="store_true", help="write no PNG plots (faster; the CSV/JSON outputs are the same)")
     p.set_defaults(func=_cmd_diagnose)

@@ -11,7 +11,8 @@ from cobot_observer_core import effects as fx
 from .library import Context
 from .locate import regions, windows
 from .report import sentence
-from .selection import Fit, Selection, Selector, Term, fit_candidate, solve, uncertainty, weighted_sse
+from .selection import (Fit, Selection, Selector, Term, fit_candidate, magnitude_problem, solve, uncertainty,
+                        weighted_sse)
 
 
 @dataclass
@@ -21,6 +22,7 @@ class Final:
     findings: list[dict]
     rmse_before: dict[str, float]
     rmse_after: dict[str, float]
+    dropped: list[dict]            # accepted in the selection, removed by the final refit's check
 
 
 def final_model(sel: Selection, selector: Selector) -> Final:
@@ -29,13 +31,21 @@ def final_model(sel: Selection, selector: Selector) -> Final:
     fit_rows = selector.fit_rows
     J = np.arange(n)
     terms = list(sel.accepted)
-    w = selector.weights(np.zeros_like(e))
-    for _ in range(2):                       # feasible weighted LS: weights from the fitted residual
+    dropped: list[dict] = []
+    while True:
+        w = selector.weights(np.zeros_like(e))
+        for _ in range(2):                       # feasible weighted LS: weights from the fitted residual
+            fit = solve(terms, e, w, fit_rows, J)
+            w = selector.weights(fit.pred)
+        terms = polish(terms, e, w, fit_rows, J)
         fit = solve(terms, e, w, fit_rows, J)
-        w = selector.weights(fit.pred)
-    terms = polish(terms, e, w, fit_rows, J)
-    fit = solve(terms, e, w, fit_rows, J)
-    unc = uncertainty(fit, e, w, fit_rows, selector.min_lag) if terms else []
+        unc = uncertainty(fit, e, w, fit_rows, selector.min_lag) if terms else []
+        bad = final_check(selector, terms, fit, unc, w)
+        if bad is None:
+            break
+        k, why = bad                              # rules (d), (e) in the final model: drop, refit
+        t = terms.pop(k)
+        dropped.append({"key": t.cand.key, "effect": t.cand.effect, "joint": t.cand.joint_name, "reason": why})
     before = {names[j]: selector.rmse(np.zeros_like(e), j) for j in range(n)}
     after = {names[j]: selector.rmse(fit.pred, j) for j in range(n)}
     findings = []
@@ -44,9 +54,36 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         pred_wo = np.zeros_like(e) if others is None else others.pred
         f = _finding(ctx, selector, t, k, fit, unc[k], pred_wo, before)
         f["also_consistent_with"] = sel.alternatives.get(t.cand.key, [])
+        f["worse_within_tolerance"] = [
+            {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
+             "tolerance": selector.harm_tolerance(j)}
+            # rises below 1e-9 relative are floating-point round-off of the joint refit, not changes
+            for j in range(n) if selector.rmse(fit.pred, j) > selector.rmse(pred_wo, j) * (1 + 1e-9)]
         findings.append(f)
-    findings.sort(key=lambda f: -f["torque_explained"])
-    return Final(fit, w, findings, before, after)
+    findings.sort(key=lambda f: -f["torque_explained"])      # largest first: what the sentence states
+    return Final(fit, w, findings, before, after, dropped)
+
+
+def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict], w) -> tuple[int, str] | None:
+    """Rules (d) and (e) of the selection on the final joint refit: the failing term that explains
+    least (its index and why), or None when every term passes."""
+    e, n, names = selector.e, selector.ctx.n, selector.ctx.names
+    J = np.arange(n)
+    fails = []
+    for k, t in enumerate(terms):
+        pred_wo = (solve(terms[:k] + terms[k + 1:], e, w, selector.fit_rows, J).pred if len(terms) > 1
+                   else np.zeros_like(e))
+        wo = [selector.rmse(pred_wo, j) for j in range(n)]
+        wi = [selector.rmse(fit.pred, j) for j in range(n)]
+        worse = [names[j] for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
+        why = (f"in the final refit it makes the held-out RMSE of {', '.join(worse)} worse" if worse
+               else magnitude_problem(t.cand, fit.term_params(k), unc[k]))
+        if why is not None:
+            fails.append((sum(a * a - b * b for a, b in zip(wo, wi)), k, why))
+    if not fails:
+        return None
+    _, k, why = min(fails)
+    return k, why
 
 
 def polish(terms: list[Term], e, w, rows, J) -> list[Term]:

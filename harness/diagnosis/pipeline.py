@@ -27,7 +27,7 @@ from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
 from ..outputs import staged_output, write_json
 from ..progress import bar
-from ..recording import read_recording, warn
+from ..recording import read_recording, refuse_implausible, warn
 
 
 def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Selection, Final, list[dict]]:
@@ -36,8 +36,9 @@ def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Sel
     events: list[dict] = []
     for attempt in range(2):
         selector = Selector(ctx, lib, opt)
-        with bar(desc=f"diagnose (pass {attempt + 1})", unit="fit") as pb:
-            sel = selector.run(progress=pb.update if show_progress else None)
+        with bar(total=len(lib), desc=f"diagnose pass {attempt + 1}, step 1", unit="fit",
+                 disable=not show_progress) as pb:
+            sel = selector.run(progress=pb if show_progress else None, label=f"diagnose pass {attempt + 1}")
         final = final_model(sel, selector)
         # bursts are looked for in what even the ambiguous (nuisance) terms leave unexplained
         full = solve(sel.accepted + sel.nuisance, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))
@@ -70,7 +71,8 @@ def model_rmse(urdf, params, ds, rows) -> np.ndarray:
 
 def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str | Path], out: str | Path,
              validate: list[str | Path] = (), compare: str | Path | None = None, opt: Options | None = None,
-             plot: bool = True, command: str | None = None, show_progress: bool = True) -> dict:
+             plot: bool = True, command: str | None = None, show_progress: bool = True,
+             force: bool = False) -> dict:
     """Run the whole diagnosis and write DIR/diagnosis.json, params.json, report.md (+ PNGs)."""
     from .report import write_report
 
@@ -81,6 +83,8 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
     vrecs = [read_recording(p, model.n) for p in validate]
     for r in recs + vrecs:
         warn(r.warnings)
+    refuse_implausible(recs + vrecs, force, "diagnose")
+    data_warnings = [w for r in recs + vrecs for w in r.warnings]
     ds = make_dataset(recs, vrecs, model.n, opt)
     ctx = Context(ds, model)
     sel, final, events = analyse(ctx, opt, show_progress)
@@ -105,8 +109,10 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         "rmse_before": final.rmse_before,
         "rmse_after": final.rmse_after,
         "findings": final.findings,
+        "dropped": final.dropped,
         "ambiguous": sel.ambiguous,
         "params_file": "params.json",
+        "urdf": str(urdf), "out": str(out),
         "rule": rule_text(opt),
         "options": asdict(opt),
         "data": {"fit": [str(p) for p in recordings], "validate": [str(p) for p in validate],
@@ -117,6 +123,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
                  "sample_rates_hz": [s.fs for s in ds.segments],
                  "analysis_rate_hz": float(1.0 / np.median(np.diff(ds.t[ds.seg_id == 0]))),
                  "notes": [n for s in ds.segments for n in s.notes]},
+        "data_warnings": data_warnings,
         "noise_in_band": dict(zip(names, ds.noise.tolist())),
         "torque_rms_held_out": dict(zip(names, np.sqrt(np.mean(ds.tau[test] ** 2, axis=0)).tolist())),
         "locate": loc_before,
@@ -128,6 +135,8 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
     }
     if command:
         result["command"] = command
+    from .report import next_step_commands
+    result["next_steps"] = next_step_commands(result)
     with staged_output(out) as stage:
         save_params(new_params, stage / "params.json")
         # the written file, reloaded through load_model, must reproduce the fitted residual

@@ -53,8 +53,16 @@ def parameter_text(effect: str, p: dict, unc: dict) -> str:
     return ", ".join(f"{k} = {v}" for k, v in p.items())
 
 
+#: what orders the findings and how the report says it
+ORDER_TEXT = ("largest first, by the held-out torque each explains (the root of the drop in mean squared held-out "
+              "residual when it is added to the final model without it)")
+RMSE_TEXT = "held-out RMSE of the final model without this effect → with it"
+
+
 def sentence(f: dict) -> str:
-    """'elbow_joint: position-dependent friction ripple, 1.1 N·m at 2q, explains 89% of its residual'."""
+    """'elbow_joint: position-dependent friction ripple, 1.1 N·m at 2q; explains 2.1 N·m RMS of its
+    held-out torque (89% of its nominal residual power; held-out RMSE of the final model without this
+    effect → with it: 2.4 → 1.1 N·m).'"""
     e, p, d = f["effect"], f["parameters"], f.get("derived", {})
     who = f["joint"] or "whole arm"
     share = f.get("explained_fraction")
@@ -65,11 +73,13 @@ def sentence(f: dict) -> str:
         rb, ra = rb[k], ra[k]
     else:
         on = "its"
-    tail = (f", explains {share:.0%} of {on} held-out residual power" if share is not None else "")
-    rmse = f" (RMSE without → with it: {_fmt(rb)} → {_fmt(ra, 'N·m')})"
+    explained = f.get("torque_explained")
+    size = (f"; explains {_fmt(explained, 'N·m')} RMS of {on} held-out torque" if explained is not None else "")
+    share_txt = f"{share:.0%} of {on} nominal residual power; " if share is not None else ""
+    rmse = f" ({share_txt}{RMSE_TEXT}: {_fmt(rb)} → {_fmt(ra, 'N·m')})"
     dg = _diagnosis(e)
     what = dg.finding(p, d, _fmt) if dg is not None and dg.finding is not None else e
-    return f"{who}: {what}{tail}{rmse}."
+    return f"{who}: {what}{size}{rmse}."
 
 
 # ---------------------------------------------------------------------------
@@ -200,6 +210,29 @@ def _window_text(w: list[dict]) -> str:
                      for x in w) or "no window stands out"
 
 
+def next_step_commands(result: dict) -> list[str]:
+    """The commands that use this diagnosis (``DIR`` is the output folder, as given)."""
+    import shlex
+    out = result.get("out", "DIR")
+    params = shlex.quote(str(Path(out) / "params.json"))
+    urdf = shlex.quote(str(result.get("urdf", "URDF")))
+    rec = shlex.quote(str((result["data"]["validate"] or result["data"]["fit"])[0]))
+    obs = shlex.quote(str(Path(out) / "observe"))
+    return [f"cobot-observer observe --urdf {urdf} --params {params} {rec} --out {obs}",
+            f"cobot-observer build --urdf {urdf} --params {params} --out build/diagnosed",
+            f"cobot-observer calibrate --urdf {urdf} --params {params} RECORDING... "
+            f"--out {shlex.quote(str(Path(out) / 'calibrated.json'))}"]
+
+
+def next_steps(result: dict) -> list[str]:
+    c = next_step_commands(result)
+    return ["## Next steps", "",
+            "Run the observer with the diagnosed model on a recording (residual, collision events):", "",
+            "```", c[0], "```", "",
+            "Build the observer and plant FMUs with it:", "", "```", c[1], "```", "",
+            "Set collision thresholds for it from collision-free recordings:", "", "```", c[2], "```", ""]
+
+
 def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) -> None:
     names = result["joints"]
     L = ["# Sim-to-real mismatch diagnosis", ""]
@@ -213,13 +246,19 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
     L += [f"Fit data: {', '.join(Path(p).name for p in d['fit'])}. " + held, rows, ""]
     for note in d["notes"]:
         L.append(f"- note: {note}")
+    for w in result.get("data_warnings", []):
+        L.append(f"- **data warning**: {w}")
     L += ["", "## Result", ""]
     if result["findings"]:
-        L += [f"{len(result['findings'])} effect(s) accepted, largest first:", ""]
+        L += [f"{len(result['findings'])} effect(s) accepted, {ORDER_TEXT}:", ""]
         L += [f"{k + 1}. {f['explanation']}" for k, f in enumerate(result["findings"])]
     else:
         L.append("No effect passed the acceptance rule: on this data the nominal model is as good as it gets "
                  "with the candidate effects.")
+    if result.get("dropped"):
+        L += ["", "Accepted during the selection but dropped by the final refit (not written to the parameter "
+              "file):", ""]
+        L += [f"- {x['effect']} on {x['joint'] or 'the arm'}: {x['reason']}." for x in result["dropped"]]
     if result["ambiguous"]:
         L += ["", "Ambiguous (not written to the parameter file):", ""]
         L += [f"- {a['text']}: {a['separating_motion']}." for a in result["ambiguous"]]
@@ -255,10 +294,14 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
             L.append(f"- nominal model had: {f['previous']}")
         rb, ra = f["rmse_before"], f["rmse_after"]
         if isinstance(rb, dict):
-            L.append("- held-out RMSE without → with it: " + ", ".join(f"{j} {_fmt(rb[j])} → {_fmt(ra[j])}" for j in rb))
+            L.append(f"- {RMSE_TEXT}: " + ", ".join(f"{j} {_fmt(rb[j])} → {_fmt(ra[j])}" for j in rb))
         else:
-            L.append(f"- held-out RMSE of {f['joint']} without → with it: {_fmt(rb)} → {_fmt(ra, 'N·m')}")
+            L.append(f"- {RMSE_TEXT}, {f['joint']}: {_fmt(rb)} → {_fmt(ra, 'N·m')}")
         L.append(f"- where: {_region_text(f['where']['regions'])}; explaining variable {f['where']['variable']}")
+        for x in f.get("worse_within_tolerance", []):
+            L.append(f"- stays although {x['joint']}'s held-out RMSE rises with it, {_fmt(x['without'])} → "
+                     f"{_fmt(x['with'], 'N·m')}: by less than the rule's tolerance {_fmt(x['tolerance'], 'N·m')} "
+                     "(a tenth of that joint's practical floor), a change this data does not resolve")
         if f.get("also_consistent_with"):
             L.append(f"- also consistent with (more parameters, not better on held-out data): "
                      f"{', '.join(f['also_consistent_with'])}")
@@ -267,6 +310,7 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
             plot_finding(stage / png, ctx, final, k, f, names)
             L += ["", f"![finding {k + 1}]({png})"]
         L.append("")
+    L += next_steps(result)
     L += ["## Locate: where the nominal model misses torque", ""]
     L += ["| joint | residual RMS | torque RMS | relative | after diagnosis | concentrated in | worst windows |",
           "|---|---|---|---|---|---|---|"]

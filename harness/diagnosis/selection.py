@@ -14,7 +14,19 @@ held-out gain is accepted by the rule (:data:`RULE`):
     (Bonferroni). The Diebold-Mariano p value of the same comparison is
     reported too; it is not used because its variance is dominated by how the
     size of a real effect varies along the motion, not by noise;
-(c) its parameters are physical (dissipative friction, inertia/mass >= 0, ...).
+(c) its parameters are physical (dissipative friction, inertia/mass >= 0, ...);
+(d) no joint's held-out RMSE gets worse with it by more than :data:`HARM_FRACTION` of that
+    joint's practical floor of (a) (a change too small to count as a gain cannot count as a
+    loss either; the report lists every such tolerated worsening with its numbers);
+(e) its size is resolved: the 95 % HAC interval of its magnitude parameter
+    (:data:`MAGNITUDE`: the fitted change of a linear effect, the largest harmonic
+    amplitude of a ripple, the mass of a payload, the delay) excludes zero.
+    Parameters that only shape an effect (Stribeck velocity, payload centre of mass)
+    are not tested: zero is a legitimate value for them, or none at all.
+
+Candidates failing (d) or (e) are logged in ``steps`` with the reason; the next
+best one is considered. The final joint refit (:mod:`.findings`) checks (d) and (e)
+again and drops a finding that fails them there.
 
 Ambiguity: another candidate that also passes, whose fitted torque correlates
 with the best one's (|corr| >= ambiguity_corr) and over which the best one has
@@ -31,6 +43,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from cobot_observer_core import effects as fx
 from scipy.optimize import least_squares, minimize_scalar
 
 from .library import NESTED, Candidate, Context, Payload, point_mass_params
@@ -45,15 +58,84 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
         "(b) the one-sided Harvey-Leybourne-Newbold forecast-encompassing test (held-out residual before "
         "regressed on the candidate's held-out prediction; Newey-West HAC variance, bandwidth >= {hac:g} s "
         "and >= the decorrelation lag; Student-t with T/L-1 dof) gives p x K < {alpha:g}, K = number of "
-        "candidates tried in that step (Bonferroni), and (c) its parameters are physical; repeat until none "
-        "passes. Two passing candidates are ambiguous when their held-out torques correlate with |r| >= {corr:g} "
+        "candidates tried in that step (Bonferroni), (c) its parameters are physical, (d) no joint's held-out "
+        "RMSE gets worse with it by more than {harm:g} x that joint's practical floor of (a) (the report lists "
+        "any smaller worsening it tolerates) and (e) the 95% HAC confidence interval of its magnitude (the fitted change of "
+        "a linear effect, a ripple's largest harmonic amplitude, a payload's mass, a delay) excludes zero; "
+        "repeat until none passes. The final joint refit of all accepted effects checks (d) and (e) again and "
+        "drops an effect that fails them there. Two passing candidates are ambiguous when their held-out torques correlate with |r| >= {corr:g} "
         "and the better one carries no significant held-out information the other lacks (encompassing "
         "p >= {alpha:g}); a candidate with fewer parameters that the other reproduces on this data (e.g. "
         "Coulomb within Stribeck) is preferred instead.")
 
 
+#: rule (d): a joint's held-out RMSE may rise by at most this fraction of its practical floor
+#: max(min_gain, noise_floor * noise): below it the change is not resolved by the data
+HARM_FRACTION = 0.1
+
+#: z of the two-sided 95 % interval used by rule (e)
+Z95 = 1.96
+
+
+def magnitudes(cand: Candidate, p: dict, unc: dict) -> list[tuple[str, float, float]]:
+    """Rule (e)'s tested quantities of a fitted candidate: (name, size, std).
+
+    size is measured from the candidate's null (what the model has without it): for a
+    linear effect the fitted change (the parameters at zero change are its null), for a
+    ripple the largest harmonic amplitude of the change, for a payload its mass, for a
+    delay the delay. Shape parameters (Stribeck velocity, centre of mass) are not tested.
+    """
+    spec = fx.EFFECTS[cand.effect]
+    if cand.lin_names:
+        lin0 = np.zeros(len(cand.lin_names))
+        nl_now = _nl_of(cand, p)
+        p0 = cand.parameters(lin0, nl_now)
+        p1 = cand.parameters(lin0 + 1.0, nl_now)
+        keys = [k for k in p0 if not isinstance(p0[k], list) and p1[k] != p0[k]]
+        change = {k: float(p[k]) - float(p0[k]) for k in keys}
+    else:
+        keys = [k for k, v in p.items() if not isinstance(v, list)][:1]
+        change = {k: float(p[k]) for k in keys}
+    cov = unc.get("_cov")
+    amps = spec.diagnosis.amplitudes if spec.diagnosis is not None else ()
+    if amps and cov is not None:
+        ck, C, _ = cov
+        idx = {k: i for i, k in enumerate(ck)}
+        out = []
+        for name, (a, b) in amps:
+            if a in change and b in change and a in idx and b in idx:
+                x, y = change[a], change[b]
+                A = math.hypot(x, y)
+                g = np.zeros(len(ck))
+                if A > 0:
+                    g[idx[a]], g[idx[b]] = x / A, y / A
+                out.append((name, A, float(math.sqrt(max(0.0, g @ C @ g)))))
+        return [max(out, key=lambda m: m[1] - Z95 * m[2])] if out else []
+    return [(k, change[k], float(unc.get(k, float("nan")))) for k in keys]
+
+
+def _nl_of(cand: Candidate, p: dict) -> np.ndarray:
+    """The nonlinear parameters of a candidate as fitted (those named in its parameter entry)."""
+    vals = []
+    for name in cand.nl_names:
+        if name in p and not isinstance(p[name], list):
+            vals.append(float(p[name]))
+    return np.array(vals) if len(vals) == len(cand.nl_names) else np.zeros(len(cand.nl_names))
+
+
+def magnitude_problem(cand: Candidate, p: dict, unc: dict) -> str | None:
+    """None when every tested magnitude's 95 % interval excludes zero (rule (e)), else the reason."""
+    for name, size, std in magnitudes(cand, p, unc):
+        if not math.isfinite(std):
+            return f"{name}: no confidence interval (its standard error is not finite)"
+        if abs(size) <= Z95 * std:
+            return (f"{name}: the 95% interval {size - Z95 * std:.3g} .. {size + Z95 * std:.3g} "
+                    f"includes zero (the fitted size is not resolved by the data)")
+    return None
+
+
 def rule_text(opt: Options) -> str:
-    return RULE.format(rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
+    return RULE.format(harm=HARM_FRACTION, rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
                        corr=opt.ambiguity_corr, nf=opt.noise_floor)
 
 
@@ -300,7 +382,22 @@ class Selector:
         return solve(model, self.e, w, self.fit_rows, np.arange(self.ctx.n))
 
     # -- the loop --------------------------------------------------------------------
-    def run(self, progress=None) -> Selection:
+    def harm_tolerance(self, j: int) -> float:
+        """Rule (d): how much a joint's held-out RMSE may rise [N·m] (not resolved below this)."""
+        return HARM_FRACTION * float(self.floor[j])
+
+    def worse_joints(self, tr: "Trial") -> list[int]:
+        """Joints whose held-out RMSE the candidate makes worse beyond the tolerance (rule (d))."""
+        return [j for j in range(self.ctx.n)
+                if tr.rmse_after[j] > tr.rmse_before[j] + self.harm_tolerance(j)]
+
+    def interval_problem(self, tr: "Trial", w: np.ndarray) -> str | None:
+        """Rule (e) on the trial's fit: None when its magnitude is resolved, else why not."""
+        unc = uncertainty(tr.fit, self.e, w, self.fit_rows, self.min_lag)[-1]
+        k = len(tr.fit.terms) - 1
+        return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
+
+    def run(self, progress=None, label: str = "diagnose") -> Selection:
         opt, n = self.opt, self.ctx.n
         sel = Selection()
         model: list[Term] = []          # accepted + nuisance
@@ -311,6 +408,9 @@ class Selector:
         for step in range(opt.max_findings):
             self.w = w
             trials = []
+            if progress is not None:
+                progress.reset(total=len(remaining))
+                progress.set_description(f"{label}, step {step + 1}", refresh=False)
             for cand in remaining:
                 old = cache.get(cand.key)
                 if old is not None and len(old.J) == 1:
@@ -318,19 +418,31 @@ class Selector:
                 else:
                     trials.append(self.trial(cand, model, pred, w))
                     cache[cand.key] = trials[-1]
-                if progress:
-                    progress()
+                if progress is not None:
+                    progress.update()
             K = max(1, len(trials))
             ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
-            log = {"step": step + 1, "tried": K,
+            rejected = []
+            for t in sorted(ok, key=lambda t: -t.gain):     # rules (d) and (e), best first
+                worse = self.worse_joints(t)
+                why = (f"makes the held-out RMSE of {', '.join(self.ctx.names[j] for j in worse)} worse"
+                       if worse else self.interval_problem(t, w))
+                if why is None:
+                    break
+                rejected.append({"candidate": t.cand.key, "reason": why})
+            skip = {r["candidate"] for r in rejected}
+            ok = [t for t in ok if t.cand.key not in skip]
+            log = {"step": step + 1, "tried": K, "rejected": rejected,
                    "best": sorted(({"candidate": t.cand.key, "gain": t.gain, "p": t.p, "p_dm": t.p_dm,
                                     "floor_ok": t.floor_ok, "physical": t.physical} for t in trials),
                                   key=lambda x: -x["gain"])[:5]}
             sel.steps.append(log)
             if not ok:
                 break
-            best = max(ok, key=lambda t: t.gain)
-            best, alts = self.indistinguishable(best, ok)
+            best0 = max(ok, key=lambda t: t.gain)
+            best, alts = self.indistinguishable(best0, ok)
+            if best is not best0 and not alts and (self.worse_joints(best) or self.interval_problem(best, w)):
+                best = best0          # the simpler look-alike fails (d)/(e): keep the checked one
             if alts:
                 sel.ambiguous.append(self.ambiguity_entry(best, alts))
                 sel.nuisance.append(best.term)
