@@ -119,7 +119,8 @@ def build_fmu(kind: str, urdf: str | Path, params: str | Path | None, out_dir: s
     digest.update(json.dumps(defaults or {}, sort_keys=True).encode())
     if kind == "observer":      # a build without a compiler must not be reused once there is one
         digest.update(str(c_compiler()).encode())
-    for f in sorted(CORE_DIR.rglob("*.py")) + sorted(CORE_DIR.rglob("*.c")) + [SLAVES_DIR / f"{class_name}.py"]:
+    core_files = [f for ext in ("py", "c", "h") for f in sorted(CORE_DIR.rglob(f"*.{ext}"))]
+    for f in core_files + [SLAVES_DIR / f"{class_name}.py"]:
         digest.update(f.read_bytes())
     module = f"cobot_{kind}_{name}_{digest.hexdigest()[:10]}"
     out_dir = Path(out_dir)
@@ -230,6 +231,20 @@ def _complete(fmu: Path, identifier: str) -> bool:
 def build(model: str | None = None, urdf: str | Path | None = None, params: str | Path | None = None,
           out_dir: str | Path = "build", kinds=("observer", "plant"), progress=None) -> list[Path]:
     """Build FMUs for a bundled model, for a user URDF, or (no arguments) for all bundled models."""
+    built = []
+    for name, u, p in model_jobs(model, urdf, params):
+        for kind in kinds:
+            if kind == "plant" and not (SLAVES_DIR / "ArmPlant.py").is_file():
+                continue
+            built.append(build_fmu(kind, u, p, out_dir, name))
+            if progress:
+                progress(built[-1])
+    return built
+
+
+def model_jobs(model: str | None = None, urdf: str | Path | None = None,
+               params: str | Path | None = None) -> list[tuple[str, Path, Path | None]]:
+    """(name, urdf, params) to build: a bundled model, a user URDF, or (neither) every bundled model."""
     if urdf is not None:
         jobs = [(Path(urdf).stem, Path(urdf), params)]
     elif model is not None:
@@ -239,12 +254,4 @@ def build(model: str | None = None, urdf: str | Path | None = None, params: str 
         jobs = [(n, u, p) for n, (u, p) in bundled_models().items()]
         if not jobs:
             raise ModelError(f"no bundled models found in {MODELS_DIR}")
-    built = []
-    for name, u, p in jobs:
-        for kind in kinds:
-            if kind == "plant" and not (SLAVES_DIR / "ArmPlant.py").is_file():
-                continue
-            built.append(build_fmu(kind, u, p, out_dir, name))
-            if progress:
-                progress(built[-1])
-    return built
+    return jobs

@@ -26,7 +26,7 @@ from .observer import MomentumObserver
 
 SOURCE = Path(__file__).with_name("observer_kernel.c")
 LIBRARY_NAME = "observer_kernel.so"
-ABI = 2
+ABI = 3
 #: flags the library must be compiled with: no FMA contraction or fast-math, numpy's roundings
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math"]
 
@@ -62,6 +62,7 @@ class _Cobs(ctypes.Structure):
                              "qd_filtered", "e", "g", "A", "B", "collision", "contact", "force", "in_prev",
                              "resting", "held", "stalled", "anchor", "rest_since", "last_above",
                              "widen_now")]
+        + [("pin_ctq", _p)]          # ABI 3: C^T qd from the caller (the native FMU); NULL here
     )
 
 

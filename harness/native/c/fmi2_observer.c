@@ -1,0 +1,806 @@
+/* FMI 2.0 co-simulation layer of the native CollisionObserver FMU (no Python, libc + libm only).
+ *
+ * The behaviour is that of the pythonfmu FMU (cobot_observer_core/observer_fmu.py, ObserverFmu,
+ * with its compiled step kernel.CompiledStep): the same variables and value references
+ * (cobs_model.h, generated from ObserverFmu), the same observer kernel (observer_kernel.c), and
+ * G, M, C^T qd from the generated model (cobs_model.c, cobs_dynamics.c) in place of pinocchio's.
+ *
+ *   doStep(t, h)  processes the input sample of time t; the outputs are that sample's residual.
+ *                 h <= 0: fmi2Error, nothing changes. Bad inputs (NaN, Inf, absurd) and time that
+ *                 does not advance: fmi2OK with `fault` and every collision flag asserted, the state
+ *                 held (one warning per fault episode); an exact repeat is skipped; after time went
+ *                 backwards the observer restarts at the next later sample.
+ *   parameters    fixed ones (K_r, K, filter_tau, compiled_kernel, command_inputs) set after
+ *                 initialisation are refused: fmi2Error, the value in use stays. Invalid values
+ *                 fail fmi2ExitInitializationMode (or, for a tunable one changed later, the next
+ *                 doStep) with fmi2Error and a message naming the parameter; the instance stays
+ *                 usable.
+ *   state         fmi2Get/SetFMUstate, fmi2Serialize/DeSerializeFMUstate hold the whole state
+ *                 (variables, observer, filter, flags); fmi2Reset returns to the instantiated state.
+ * Each instance owns all of its memory: any number of instances per process.
+ *
+ * Compiled with -DCOBS_TRIVIAL it is the benchmark's floor: the same interface, a doStep that does
+ * nothing.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+#include "observer_kernel.h"
+#include "cobs_native.h"
+#include "cobs_model.h"
+
+#define N COBS_N
+#define NV COBS_NVARS
+#define NBASIS (6 + COBS_N_EXP)
+#define STATE_MAGIC 0x53424f43u      /* "COBS" */
+#define STATE_VERSION 1u
+
+#if COBS_N > COBS_NMAX
+#error "more joints than COBS_NMAX"
+#endif
+
+enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED };
+
+/* everything an FMU state holds (fmi2GetFMUstate copies it whole) */
+typedef struct {
+    double reals[NV];
+    uint8_t bools[NV];
+    int64_t ints[NV];
+    double K_r[N], K[N], th[N], cth[N], ssm[N];
+    double qfd[2 * N], u[3 * N], phi[2 * NBASIS], net[N];
+    double y[3 * N], u_prev[3 * N];
+    double p_prev[N], beta_prev[N], r_prime[N], r[N], tau_f[N], q_filtered[N], qd_filtered[N];
+    double e[N], g[N], A[N], B[N];
+    uint8_t collision[N], contact[N], resting[N], held[N], stalled[N];
+    double force[3], in_prev[3 * N];
+    double anchor[N], rest_since[N], last_above[N], widen_now[N];
+    double G[N], M[N * N], ctq[N];
+    double filter_tau;               /* the prefilter's time constant in use */
+    int faulted, dirty;
+    cobs_t k;                        /* scalars; its pointers are re-bound after a copy */
+} state_t;
+
+typedef struct {
+    state_t s;
+    cobs_kin_t kin;
+    int mode, initialized, logging_on;
+    char *name;
+    fmi2CallbackFunctions cb;
+} inst_t;
+
+typedef struct {
+    uint32_t magic, version, size, n;
+    char guid[64];
+} state_header_t;
+
+/* -- logging --------------------------------------------------------------------------------- */
+static void logf_(inst_t *o, fmi2Status status, const char *fmt, ...)
+{
+    if (!o->cb.logger || (status == fmi2OK && !o->logging_on))
+        return;
+    char msg[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    static const char *cats[] = {"logAll", "logStatusWarning", "logStatusDiscard", "logStatusError",
+                                 "logStatusFatal", "logAll"};
+    /* an FMI logger treats the message as a printf format: escape '%' */
+    char esc[2 * sizeof msg];
+    size_t j = 0;
+    for (size_t i = 0; msg[i] && j < sizeof esc - 2; i++) {
+        if (msg[i] == '%')
+            esc[j++] = '%';
+        esc[j++] = msg[i];
+    }
+    esc[j] = 0;
+    o->cb.logger(o->cb.componentEnvironment, o->name, status,
+                 cats[(unsigned)status <= (unsigned)fmi2Pending ? status : 0], esc);
+}
+
+/* -- the kernel's arrays and constants --------------------------------------------------------- */
+static void bind(inst_t *o)
+{
+    state_t *s = &o->s;
+    cobs_t *k = &s->k;
+    k->L2 = COBS_L2; k->neg_d = COBS_NEG_D;
+    k->offset = COBS_OFFSET; k->scale = COBS_SCALE; k->rotor = COBS_ROTOR;
+    k->K_r = s->K_r; k->K = s->K; k->th = s->th; k->cth = s->cth; k->ssm = s->ssm;
+    k->in_limit = COBS_IN_LIMIT;
+    k->in = s->reals + VR_Q;
+    k->cmd = s->reals + VR_Q_D;
+    k->out_r = s->reals + VR_R;
+    k->out_tau_f = s->reals + VR_TAU_F;
+    k->out_F = s->reals + VR_F_EST;
+    k->out_col = s->bools + VR_COLLISION;
+    k->out_col_any = s->bools + VR_COLLISION_ANY;
+    k->out_con = s->bools + VR_CONTACT;
+    k->out_con_any = s->bools + VR_CONTACT_ANY;
+    k->out_fault = s->bools + VR_FAULT;
+    k->out_link = s->ints + VR_CONTACT_LINK;
+    k->pin_g = s->G; k->pin_M = s->M; k->pin_C = s->M; k->pin_ctq = s->ctq;
+    k->qfd = s->qfd; k->u = s->u; k->phi = s->phi; k->net = s->net;
+    k->y = s->y; k->u_prev = s->u_prev;
+    k->p_prev = s->p_prev; k->beta_prev = s->beta_prev; k->r_prime = s->r_prime; k->r = s->r;
+    k->tau_f = s->tau_f; k->q_filtered = s->q_filtered; k->qd_filtered = s->qd_filtered;
+    k->e = s->e; k->g = s->g; k->A = s->A; k->B = s->B;
+    k->collision = s->collision; k->contact = s->contact;
+    k->force = s->force; k->in_prev = s->in_prev;
+    k->resting = s->resting; k->held = s->held; k->stalled = s->stalled;
+    k->anchor = s->anchor; k->rest_since = s->rest_since; k->last_above = s->last_above;
+    k->widen_now = s->widen_now;
+}
+
+/* filters.LowPass.reset */
+static void filter_reset(state_t *s)
+{
+    memset(s->y, 0, sizeof s->y);
+    memset(s->u_prev, 0, sizeof s->u_prev);
+    s->k.filter_started = 0;
+    s->k.filter_h = 0.0;
+    s->k.filter_e = s->k.filter_g = 0.0;
+}
+
+/* MomentumObserver.reset (+ CompiledStep.from_observer): the observer's state, not its settings */
+static void observer_reset(state_t *s)
+{
+    cobs_t *k = &s->k;
+    filter_reset(s);
+    k->has_prev = 0; k->t_prev = 0.0; k->t_cur = 0.0; k->h = 0.0;
+    k->restart_pending = 0; k->restart_after = 0.0;
+    k->contact_link = 0;
+    k->obs_h = 0.0;
+#define Z(a) memset(s->a, 0, sizeof s->a)
+    Z(p_prev); Z(beta_prev); Z(r_prime); Z(r); Z(tau_f); Z(q_filtered); Z(qd_filtered);
+    Z(e); Z(g); Z(A); Z(B); Z(collision); Z(contact); Z(resting); Z(held); Z(stalled);
+    Z(force); Z(in_prev); Z(anchor); Z(rest_since); Z(widen_now);
+#undef Z
+    for (int j = 0; j < N; j++)
+        s->last_above[j] = -INFINITY;
+}
+
+/* a freshly instantiated FMU: start values, the model's settings, a fresh observer */
+static void instance_reset(inst_t *o)
+{
+    state_t *s = &o->s;
+    memset(s, 0, sizeof *s);
+    for (int i = 0; i < NV; i++) {
+        s->reals[i] = COBS_START_REAL[i];
+        s->bools[i] = COBS_START_BOOL[i];
+        s->ints[i] = COBS_START_INT[i];
+    }
+    cobs_t *k = &s->k;
+    k->abi = COBS_ABI; k->n = N; k->n_exp = COBS_N_EXP;
+    k->friction_on_raw = COBS_FRICTION_ON_RAW;
+    k->measurement = COBS_MEASUREMENT;
+    k->has_force = COBS_HAS_FORCE;
+    k->band = COBS_BAND;
+    k->standstill_velocity = COBS_STANDSTILL_VELOCITY;
+    s->filter_tau = s->reals[VR_FILTER_TAU];
+    k->filter_tau = s->filter_tau;
+    bind(o);
+    observer_reset(s);
+    s->faulted = 0;
+    s->dirty = 1;
+    o->mode = MODE_INSTANTIATED;
+    o->initialized = 0;
+}
+
+/* -- parameters (ObserverFmu._apply_parameters + CompiledStep.load_settings) -------------------- */
+static int check_array(inst_t *o, const char *name, const double *v, int lo_positive)
+{
+    int bad = 0;
+    for (int j = 0; j < N; j++)
+        if (!isfinite(v[j]) || (lo_positive && v[j] <= 0.0) || v[j] < 0.0)
+            bad = 1;
+    if (!bad)
+        return 0;
+    char list[512];
+    int len = 0;
+    for (int j = 0; j < N && len < (int)sizeof list - 32; j++)
+        len += snprintf(list + len, sizeof list - len, "%s%.17g", j ? ", " : "", v[j]);
+    logf_(o, fmi2Error, "parameter %s = [%s] is invalid (%s)", name, list,
+          lo_positive ? "must be > 0" : "must be >= 0");
+    return 1;
+}
+
+static int apply_parameters(inst_t *o, int initial)
+{
+    state_t *s = &o->s;
+    cobs_t *k = &s->k;
+    const double *R = s->reals;
+    static const struct { const char *name; int vr; } timing[] = {
+        {"standstill_position_tolerance", VR_STANDSTILL_POSITION_TOLERANCE},
+        {"standstill_command_tolerance", VR_STANDSTILL_COMMAND_TOLERANCE},
+        {"standstill_dwell", VR_STANDSTILL_DWELL}, {"hold_time", VR_HOLD_TIME}};
+    for (int i = 0; i < 4; i++) {
+        const double v = R[timing[i].vr];
+        if (!(isfinite(v) && v >= 0.0)) {
+            logf_(o, fmi2Error, "parameter %s = %.17g is invalid (must be >= 0)", timing[i].name, v);
+            return 1;
+        }
+    }
+    if (check_array(o, "K_r", R + VR_K_R, 1) || check_array(o, "K", R + VR_K, 0)
+        || check_array(o, "threshold", R + VR_THRESHOLD, 0)
+        || check_array(o, "contact_threshold", R + VR_CONTACT_THRESHOLD, 0)
+        || check_array(o, "standstill_margin", R + VR_STANDSTILL_MARGIN, 0))
+        return 1;
+    const double ftau = R[VR_FILTER_TAU];
+    if (!(isfinite(ftau) && ftau >= 0.0)) {
+        logf_(o, fmi2Error, "parameter filter_tau = %.17g is invalid (must be >= 0)", ftau);
+        return 1;
+    }
+    if (initial) {
+        if (memcmp(s->K_r, R + VR_K_R, sizeof s->K_r) != 0)
+            k->obs_h = 0.0;                  /* coefficients of the old gain: recompute */
+        memcpy(s->K_r, R + VR_K_R, sizeof s->K_r);
+        memcpy(s->K, R + VR_K, sizeof s->K);
+        if (ftau != s->filter_tau) {         /* MomentumObserver.set_filter_tau: a new filter */
+            s->filter_tau = ftau;
+            filter_reset(s);
+        }
+    }
+    if (k->filter_tau != s->filter_tau) {
+        k->filter_h = 0.0;
+        k->filter_tau = s->filter_tau;
+    }
+    memcpy(s->th, R + VR_THRESHOLD, sizeof s->th);
+    memcpy(s->cth, R + VR_CONTACT_THRESHOLD, sizeof s->cth);
+    k->position_tolerance = R[VR_STANDSTILL_POSITION_TOLERANCE];
+    k->command_tolerance = R[VR_STANDSTILL_COMMAND_TOLERANCE];
+    k->dwell = R[VR_STANDSTILL_DWELL];
+    k->hold_time = R[VR_HOLD_TIME];
+    int any = 0;
+    for (int j = 0; j < N; j++) {            /* the widening never exceeds the static friction */
+        const double m = R[VR_STANDSTILL_MARGIN + j];
+        s->ssm[j] = m < COBS_STATIC_LEVEL[j] ? m : COBS_STATIC_LEVEL[j];
+        any |= s->ssm[j] != 0.0;
+    }
+    k->widen = COBS_STANDSTILL_VELOCITY > 0.0 && any;
+    k->compensate = s->bools[VR_FRICTION_COMPENSATION];
+    s->dirty = 0;
+    return 0;
+}
+
+/* -- the step ------------------------------------------------------------------------------------ */
+/* ObserverFmu._check: the first bad input, named */
+static void input_problem(inst_t *o, char *buf, size_t size)
+{
+    static const char *base[3] = {"q", "qd", "tau"};
+    const double *in = o->s.reals + VR_Q;
+    for (int i = 0; i < 3 * N; i++) {
+        const double v = in[i], lim = COBS_IN_LIMIT[i];
+        if (!isfinite(v)) {
+            snprintf(buf, size, "input %s[%d] = %g", base[i / N], i % N + 1, v);
+            return;
+        }
+        if (fabs(v) > lim) {
+            snprintf(buf, size, "input %s[%d] = %.17g is absurd (|%s| > %g)", base[i / N], i % N + 1, v,
+                     base[i / N], lim);
+            return;
+        }
+    }
+    snprintf(buf, size, "input rejected");
+}
+
+static fmi2Status fault(inst_t *o, double t, const char *problem)
+{
+    state_t *s = &o->s;
+    if (!s->faulted)
+        logf_(o, fmi2Warning, "t=%.17g: fault, %s; outputs fail-safe (collision asserted)", t, problem);
+    s->faulted = 1;
+    for (int j = 0; j < N; j++)
+        s->bools[VR_COLLISION + j] = 1;
+    s->bools[VR_COLLISION_ANY] = 1;
+    s->bools[VR_FAULT] = 1;
+    return fmi2OK;
+}
+
+static fmi2Status do_step(inst_t *o, double t, double h)
+{
+    state_t *s = &o->s;
+    cobs_t *k = &s->k;
+    if (!(h > 0.0)) {
+        logf_(o, fmi2Error, "doStep: communication step size must be > 0, got %.17g", h);
+        return fmi2Error;
+    }
+    if (s->dirty && apply_parameters(o, 0))
+        return fmi2Error;
+    k->has_command = s->bools[VR_COMMAND_INPUTS];
+    k->acknowledge = s->bools[VR_ACKNOWLEDGE];
+    int status = cobs_pre(k, t);
+    if (status == COBS_RESTART) {            /* time went backwards before: start afresh here */
+        observer_reset(s);
+        status = cobs_pre(k, t);
+    }
+    if (status == COBS_FAULT) {
+        char why[256];
+        input_problem(o, why, sizeof why);
+        return fault(o, t, why);
+    }
+    if (status == COBS_TIME_FAULT) {
+        char why[256];
+        snprintf(why, sizeof why, "time %.17g s does not advance past the last sample's %.17g s "
+                 "(or went backwards before)", t, k->t_prev);
+        return fault(o, t, why);
+    }
+    if (status == COBS_OK) {
+        const double *qf = s->qfd, *qdf = s->qfd + N;
+        cobs_kinematics(&COBS_DYN, qf, &o->kin);
+        cobs_terms(&COBS_DYN, &o->kin, qdf, s->G, s->M, s->ctq);
+        const int64_t link = cobs_post(k);
+        if (link && COBS_HAS_FORCE) {
+            double tau_ext[N];
+            for (int j = 0; j < N; j++)
+                tau_ext[j] = s->r[j] / s->K[j];
+            cobs_force_estimate(&COBS_DYN, &o->kin, tau_ext, (int)link, s->force);
+            memcpy(s->reals + VR_F_EST, s->force, sizeof s->force);
+        }
+    }
+    if (s->faulted) {
+        logf_(o, fmi2OK, "t=%.17g: inputs sane again, fault cleared", t);
+        s->faulted = 0;
+        if (status == COBS_SKIP)
+            cobs_outputs(k);
+    }
+    return fmi2OK;
+}
+
+/* -- FMI 2.0 ------------------------------------------------------------------------------------- */
+#define INST(c) inst_t *o = (inst_t *)(c); if (!o) return fmi2Error
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    INST(c);
+    (void)nCategories; (void)categories;
+    o->logging_on = loggingOn != 0;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    (void)fmuResourceLocation; (void)visible;
+    if (!functions || !functions->logger)
+        return NULL;
+    const char *name = instanceName ? instanceName : "";
+    if (fmuType != fmi2CoSimulation) {
+        functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                          "this FMU supports co-simulation only");
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, COBS_GUID) != 0) {
+        functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                          "wrong GUID %s, expected %s", fmuGUID ? fmuGUID : "(null)", COBS_GUID);
+        return NULL;
+    }
+    inst_t *o = (inst_t *)calloc(1, sizeof *o);
+    if (!o)
+        return NULL;
+    o->name = (char *)malloc(strlen(name) + 1);
+    if (!o->name) {
+        free(o);
+        return NULL;
+    }
+    strcpy(o->name, name);
+    o->cb = *functions;
+    o->logging_on = loggingOn != 0;
+    instance_reset(o);
+    logf_(o, fmi2OK, "native observer FMU %s: %s", COBS_MODEL_IDENTIFIER, COBS_MODEL_SUMMARY);
+    return o;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    inst_t *o = (inst_t *)c;
+    if (!o)
+        return;
+    free(o->name);
+    free(o);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    INST(c);
+    (void)toleranceDefined; (void)tolerance; (void)startTime; (void)stopTimeDefined; (void)stopTime;
+    return o->mode == MODE_INSTANTIATED ? fmi2OK : fmi2Error;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    INST(c);
+    if (o->mode != MODE_INSTANTIATED) {
+        logf_(o, fmi2Error, "fmi2EnterInitializationMode: not in the instantiated state");
+        return fmi2Error;
+    }
+    o->mode = MODE_INIT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    INST(c);
+    if (o->mode != MODE_INIT) {
+        logf_(o, fmi2Error, "fmi2ExitInitializationMode: not in initialization mode");
+        return fmi2Error;
+    }
+    if (apply_parameters(o, 1))
+        return fmi2Error;                    /* still in initialization mode: fix and retry */
+    o->mode = MODE_STEP;
+    o->initialized = 1;
+#ifdef COBS_TRIVIAL
+    logf_(o, fmi2OK, "observer step: none (trivial FMU, the benchmark's floor)");
+#else
+    if (!o->s.bools[VR_COMPILED_KERNEL])
+        logf_(o, fmi2Warning, "compiled_kernel = false: the native FMU has no numpy step; it runs its "
+              "compiled step (the same outputs)");
+    logf_(o, fmi2OK, "observer step: native (observer_kernel.c, generated model terms)");
+#endif
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    INST(c);
+    o->mode = MODE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    INST(c);
+    instance_reset(o);
+    return fmi2OK;
+}
+
+static int check_vrs(inst_t *o, const fmi2ValueReference vr[], size_t nvr, char kind, const char *what)
+{
+    if (nvr && !vr) {
+        logf_(o, fmi2Error, "%s: no value references", what);
+        return 1;
+    }
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= NV || COBS_VAR_KIND[vr[i]] != kind) {
+            logf_(o, fmi2Error, "%s: value reference %u is not a variable of this type", what,
+                  (unsigned)vr[i]);
+            return 1;
+        }
+    return 0;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    INST(c);
+    if (check_vrs(o, vr, nvr, 'r', "fmi2GetReal"))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
+        value[i] = o->s.reals[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
+{
+    INST(c);
+    if (check_vrs(o, vr, nvr, 'i', "fmi2GetInteger"))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
+        value[i] = (fmi2Integer)o->s.ints[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
+{
+    INST(c);
+    if (check_vrs(o, vr, nvr, 'b', "fmi2GetBoolean"))
+        return fmi2Error;
+    for (size_t i = 0; i < nvr; i++)
+        value[i] = o->s.bools[vr[i]] ? fmi2True : fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
+{
+    INST(c);
+    (void)value;
+    return check_vrs(o, vr, nvr, 's', "fmi2GetString") ? fmi2Error : fmi2OK;
+}
+
+/* which of these references may be set now: inputs always, parameters (fixed ones only before the
+ * end of initialisation); refused ones are named in one error message */
+static int settable(inst_t *o, const fmi2ValueReference vr[], size_t nvr, uint8_t *ok)
+{
+    char names[512];
+    int len = 0, refused_fixed = 0, refused = 0;
+    names[0] = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        const fmi2ValueReference v = vr[i];
+        const int param = v >= VR_K_R, input = v < VR_R;
+        ok[i] = (uint8_t)((input || param) && !(o->initialized && COBS_VAR_FIXED[v]));
+        if (!ok[i]) {
+            if (input || param)
+                refused_fixed = 1;
+            else
+                refused = 1;
+            if (len < (int)sizeof names - 64)
+                len += snprintf(names + len, sizeof names - len, "%s%s", len ? ", " : "", COBS_VAR_NAME[v]);
+        }
+    }
+    if (refused_fixed && !refused)
+        logf_(o, fmi2Error, "parameter(s) %s are fixed: they cannot change after initialisation; value not "
+              "set (still the one in use)", names);
+    else if (refused)
+        logf_(o, fmi2Error, "%s: outputs or fixed parameters after initialisation cannot be set; value "
+              "not set", names);
+    return refused_fixed || refused;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    INST(c);
+    /* the common case first: the inputs q, qd, tau in order, every step of most masters */
+    if (nvr == 3 * N && vr && vr[0] == VR_Q && vr[nvr - 1] == VR_Q + 3 * N - 1) {
+        size_t i = 0;
+        while (i < nvr && vr[i] == VR_Q + i)
+            i++;
+        if (i == nvr) {
+            memcpy(o->s.reals + VR_Q, value, 3 * N * sizeof(double));
+            return fmi2OK;
+        }
+    }
+    if (check_vrs(o, vr, nvr, 'r', "fmi2SetReal"))
+        return fmi2Error;
+    uint8_t ok[NV > 0 ? 4 * NV : 1];
+    if (nvr > sizeof ok) {
+        for (size_t i = 0; i < nvr; i += sizeof ok) {
+            const size_t m = nvr - i < sizeof ok ? nvr - i : sizeof ok;
+            if (fmi2SetReal(c, vr + i, m, value + i) != fmi2OK)
+                return fmi2Error;
+        }
+        return fmi2OK;
+    }
+    const int refused = settable(o, vr, nvr, ok);
+    for (size_t i = 0; i < nvr; i++) {
+        if (!ok[i])
+            continue;
+        o->s.reals[vr[i]] = value[i];
+        if (vr[i] >= VR_K_R)
+            o->s.dirty = 1;
+    }
+    return refused ? fmi2Error : fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
+{
+    INST(c);
+    (void)value;
+    if (check_vrs(o, vr, nvr, 'i', "fmi2SetInteger"))
+        return fmi2Error;
+    if (nvr) {
+        logf_(o, fmi2Error, "fmi2SetInteger: %s is an output", COBS_VAR_NAME[vr[0]]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
+{
+    INST(c);
+    if (check_vrs(o, vr, nvr, 'b', "fmi2SetBoolean"))
+        return fmi2Error;
+    uint8_t ok[NV > 0 ? 4 * NV : 1];
+    if (nvr > sizeof ok) {
+        for (size_t i = 0; i < nvr; i += sizeof ok) {
+            const size_t m = nvr - i < sizeof ok ? nvr - i : sizeof ok;
+            if (fmi2SetBoolean(c, vr + i, m, value + i) != fmi2OK)
+                return fmi2Error;
+        }
+        return fmi2OK;
+    }
+    const int refused = settable(o, vr, nvr, ok);
+    for (size_t i = 0; i < nvr; i++) {
+        if (!ok[i])
+            continue;
+        o->s.bools[vr[i]] = value[i] != fmi2False;
+        if (vr[i] != VR_ACKNOWLEDGE)         /* the acknowledge input is read per step */
+            o->s.dirty = 1;
+    }
+    return refused ? fmi2Error : fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
+{
+    INST(c);
+    (void)value;
+    return check_vrs(o, vr, nvr, 's', "fmi2SetString") ? fmi2Error : fmi2OK;
+}
+
+/* -- state ------------------------------------------------------------------------------------- */
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    INST(c);
+    if (!FMUstate)
+        return fmi2Error;
+    state_t *st = (state_t *)*FMUstate;
+    if (!st && !(st = (state_t *)malloc(sizeof *st))) {
+        logf_(o, fmi2Error, "fmi2GetFMUstate: out of memory");
+        return fmi2Error;
+    }
+    *st = o->s;
+    *FMUstate = st;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    INST(c);
+    if (!FMUstate) {
+        logf_(o, fmi2Error, "fmi2SetFMUstate: no state");
+        return fmi2Error;
+    }
+    o->s = *(const state_t *)FMUstate;
+    bind(o);
+    o->s.dirty = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    INST(c);
+    if (FMUstate) {
+        free(*FMUstate);
+        *FMUstate = NULL;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    INST(c);
+    (void)FMUstate;
+    *size = sizeof(state_header_t) + sizeof(state_t);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                 size_t size)
+{
+    INST(c);
+    if (!FMUstate || size < sizeof(state_header_t) + sizeof(state_t)) {
+        logf_(o, fmi2Error, "fmi2SerializeFMUstate: no state or buffer too small");
+        return fmi2Error;
+    }
+    state_header_t hd;
+    memset(&hd, 0, sizeof hd);
+    hd.magic = STATE_MAGIC; hd.version = STATE_VERSION; hd.size = (uint32_t)sizeof(state_t); hd.n = N;
+    strncpy(hd.guid, COBS_GUID, sizeof hd.guid - 1);
+    memcpy(serializedState, &hd, sizeof hd);
+    memcpy(serializedState + sizeof hd, FMUstate, sizeof(state_t));
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    INST(c);
+    state_header_t hd;
+    if (!serializedState || !FMUstate || size != sizeof hd + sizeof(state_t)) {
+        logf_(o, fmi2Error, "fmi2DeSerializeFMUstate: %zu bytes are not a state of this FMU", size);
+        return fmi2Error;
+    }
+    memcpy(&hd, serializedState, sizeof hd);
+    if (hd.magic != STATE_MAGIC || hd.version != STATE_VERSION || hd.size != sizeof(state_t) || hd.n != N
+        || strncmp(hd.guid, COBS_GUID, sizeof hd.guid) != 0) {
+        logf_(o, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are a state of another FMU or version");
+        return fmi2Error;
+    }
+    state_t *st = (state_t *)*FMUstate;
+    if (!st && !(st = (state_t *)malloc(sizeof *st)))
+        return fmi2Error;
+    memcpy(st, serializedState + sizeof hd, sizeof *st);
+    *FMUstate = st;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    INST(c);
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    logf_(o, fmi2Error, "fmi2GetDirectionalDerivative is not provided");
+    return fmi2Error;
+}
+
+/* -- co-simulation ------------------------------------------------------------------------------- */
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[])
+{
+    INST(c);
+    (void)vr; (void)nvr; (void)order; (void)value;
+    logf_(o, fmi2Error, "fmi2SetRealInputDerivatives: inputs are not interpolated");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[])
+{
+    INST(c);
+    (void)vr; (void)nvr; (void)order; (void)value;
+    logf_(o, fmi2Error, "fmi2GetRealOutputDerivatives: output derivatives are not provided");
+    return fmi2Error;
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    INST(c);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (o->mode != MODE_STEP) {
+        logf_(o, fmi2Error, "fmi2DoStep: the FMU is not initialised");
+        return fmi2Error;
+    }
+#ifdef COBS_TRIVIAL
+    (void)currentCommunicationPoint; (void)communicationStepSize;
+    return fmi2OK;
+#else
+    return do_step(o, currentCommunicationPoint, communicationStepSize);
+#endif
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    INST(c);
+    logf_(o, fmi2Error, "fmi2CancelStep: steps are not asynchronous");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    INST(c);
+    (void)s; (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    INST(c);
+    if (s == fmi2LastSuccessfulTime && value) {
+        *value = o->s.k.has_prev ? o->s.k.t_prev : 0.0;
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    INST(c);
+    (void)s; (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    INST(c);
+    (void)s; (void)value;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    INST(c);
+    (void)s; (void)value;
+    return fmi2Discard;
+}
+
+/* model-exchange entry points are not provided: this is a co-simulation FMU */
