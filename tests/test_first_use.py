@@ -204,3 +204,39 @@ def test_diagnosis_report_and_json_carry_data_warnings(tmp_path, planar2r):
     assert any("do not change" in w for w in r["data_warnings"])
     assert json.loads((tmp_path / "d" / "diagnosis.json").read_text())["data_warnings"] == r["data_warnings"]
     assert "data warning" in (tmp_path / "d" / "report.md").read_text()
+
+
+# ---------------------------------------------------------------------------------------------
+# point 5: an FMU whose host Python lacks a dependency says so at fmi2Error
+# ---------------------------------------------------------------------------------------------
+def _fake_missing(tmp_path, module):
+    d = tmp_path / "fake"
+    d.mkdir(exist_ok=True)
+    (d / f"{module}.py").write_text(f"raise ImportError('No module named {module} (test)', name={module!r})\n")
+    return dict(os.environ, PYTHONPATH=str(d))
+
+
+def test_observer_fmu_logs_a_missing_import_at_error_level(tmp_path):
+    from cobot_observer.build import build_fmu, model_files
+    urdf, params = model_files("cobot6r")
+    fmu = build_fmu("observer", urdf, params, tmp_path / "fmu", "cobot6r")
+    cp = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(fmu), "--stop-time", "0.01",
+                         "--output-interval", "0.001", "--debug-logging"], capture_output=True, text=True,
+                        timeout=300, env=_fake_missing(tmp_path, "pinocchio"), cwd=tmp_path)
+    text = cp.stdout + cp.stderr
+    errors = [ln for ln in text.splitlines() if ln.startswith("[ERROR]")]
+    assert errors and "CollisionObserver cannot start" in errors[0] and "cannot import pinocchio" in errors[0], text
+    assert cp.returncode != 0 and "Failed to instantiate" not in text
+
+
+def test_plant_slave_logs_a_missing_import_and_refuses_to_run(tmp_path):
+    code = ("import sys; sys.path.insert(0, sys.argv[1])\n"
+            "import ArmPlant as m\n"
+            "s = m.ArmPlant(instance_name='p', resources='.')\n"
+            "print('LOG', s.log_queue[0].status.name, s.log_queue[0].msg)\n"
+            "try:\n    s.exit_initialization_mode()\nexcept ImportError as e:\n    print('RAISED', e)\n")
+    from cobot_observer.build import SLAVES_DIR
+    cp = subprocess.run([sys.executable, "-c", code, str(SLAVES_DIR)], capture_output=True, text=True,
+                        timeout=120, env=_fake_missing(tmp_path, "dartpy"), cwd=tmp_path)
+    assert "LOG error ArmPlant cannot start" in cp.stdout and "cannot import dartpy" in cp.stdout, cp.stderr
+    assert "RAISED ArmPlant cannot start" in cp.stdout, cp.stdout + cp.stderr

@@ -1,10 +1,28 @@
 """cobot-observer core: dynamics, friction, filters, the momentum observer and the
-parameter format. Runs inside the FMUs; no fmpy, no plotting."""
+parameter format. Runs inside the FMUs; no fmpy, no plotting.
+
+The names below are imported on first use (PEP 562), so that importing one light
+submodule (``errors``, ``fmu_guard``) does not load numpy, scipy and pinocchio: an FMU
+whose host lacks them can still say so (:mod:`.fmu_guard`).
+"""
+from importlib import import_module
+
 from .errors import InputError, ModelError
-from .model import ArmModel, load_model
-from .observer import MomentumObserver, ObserverResult, run_offline
-from .params import Params, load_params, save_params
 
 __version__ = "0.1.0"
-__all__ = ["ArmModel", "InputError", "ModelError", "MomentumObserver", "ObserverResult",
-           "Params", "load_model", "load_params", "run_offline", "save_params"]
+_LAZY = {"ArmModel": "model", "load_model": "model", "MomentumObserver": "observer",
+         "ObserverResult": "observer", "run_offline": "observer", "Params": "params",
+         "load_params": "params", "save_params": "params"}
+__all__ = sorted(["InputError", "ModelError", *_LAZY])
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return __all__
