@@ -15,26 +15,42 @@ def _grid(n: int, width: float = 11.0, row_h: float = 1.6):
     return fig, axes[:, 0]
 
 
-def plot_residual(path: Path, model, rec, res, title: str | None = None) -> None:
-    """Residual per joint with its threshold and the flagged intervals."""
+def residual_figure(model, res, title: str | None = None):
+    """Residual per joint with the thresholds the flags really use and the flagged spans.
+
+    The threshold drawn is ``res.threshold`` (per sample: the configured one, widened at rest
+    by the standstill margin), so a flag is raised exactly where r leaves the band (or stays
+    latched after it: the shaded spans are ``res.collision``).
+    """
     n = model.n
     fig, axes = _grid(n)
     for i, ax in enumerate(axes):
-        ax.plot(res.time, res.r[:, i], lw=0.8, color="C0", label="r")
-        th = model.settings.thresholds[i]
-        ax.axhline(th, color="C3", lw=0.6, ls="--")
-        ax.axhline(-th, color="C3", lw=0.6, ls="--")
+        ax.plot(res.time, res.r[:, i], lw=0.8, color="C0", label="residual r")
+        th = res.threshold[:, i]
+        ax.plot(res.time, th, color="C3", lw=0.7, ls="--", label="effective threshold (widened at rest)")
+        ax.plot(res.time, -th, color="C3", lw=0.7, ls="--")
         flag = res.collision[:, i]
         if flag.any():
             ax.fill_between(res.time, 0, 1, where=flag, transform=ax.get_xaxis_transform(),
-                            color="C3", alpha=0.15, lw=0)
+                            color="C3", alpha=0.15, lw=0, label="flagged (collision)")
         ax.set_ylabel(f"{model.joint_names[i]}\n[N·m]", fontsize=7)
         ax.tick_params(labelsize=7)
+    handles = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    axes[0].legend(handles.values(), handles.keys(), fontsize=7, loc="upper right", ncol=len(handles))
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title or f"residual r (K_r={model.settings.K_r[0]:g}, K={model.settings.K[0]:g}, "
                  f"friction compensation {'on' if model.settings.friction_compensation else 'off'})",
                  fontsize=9)
     fig.tight_layout()
+    return fig
+
+
+def plot_residual(path: Path, model, rec, res, title: str | None = None) -> None:
+    """:func:`residual_figure` written to ``path``."""
+    fig = residual_figure(model, res, title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

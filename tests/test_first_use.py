@@ -240,3 +240,56 @@ def test_plant_slave_logs_a_missing_import_and_refuses_to_run(tmp_path):
                         timeout=120, env=_fake_missing(tmp_path, "dartpy"), cwd=tmp_path)
     assert "LOG error ArmPlant cannot start" in cp.stdout and "cannot import dartpy" in cp.stdout, cp.stderr
     assert "RAISED ArmPlant cannot start" in cp.stdout, cp.stdout + cp.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# point 2: observe says when the model is the untuned default; its plot shows the effective thresholds
+# ---------------------------------------------------------------------------------------------
+def test_observe_on_an_untuned_model_says_so_and_names_the_next_commands(tmp_path, planar2r, capsys):
+    rec = _rec(tmp_path / "r.csv")
+    code, out, err = _run(capsys, "observe", "--urdf", planar2r, rec, "--out", tmp_path / "o", "--no-plot")
+    assert code == 0, err
+    notes = [ln for ln in out.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1, out
+    for word in ("no friction effects", "default 7 N·m thresholds", "cobot-observer identify",
+                 "cobot-observer diagnose", "cobot-observer calibrate"):
+        assert word in notes[0], notes[0]
+    # a tuned model (the bundled cobot6r: friction and per-joint thresholds) gets no such line
+    from cobot_observer.build import model_files
+    urdf, params = model_files("cobot6r")
+    rec6 = _rec(tmp_path / "r6.csv", n=6)
+    code, out, err = _run(capsys, "observe", "--urdf", urdf, "--params", params, rec6, "--out", tmp_path / "o6",
+                          "--no-plot")
+    assert code == 0 and "note:" not in out, out + err
+
+
+def test_residual_plot_draws_the_effective_thresholds_and_flagged_spans():
+    from matplotlib.collections import PolyCollection
+
+    from cobot_observer.build import model_files
+    from cobot_observer.plots import plt, residual_figure
+    from cobot_observer_core import load_model, run_offline
+    urdf, params = model_files("cobot6r")
+    model = load_model(urdf, params)
+    dt, N = 0.002, 2000
+    t = np.arange(N) * dt
+    q = np.tile([0.0, -0.6, 1.2, -0.5, 0.8, 0.0], (N, 1))
+    move = t > 2.0                                     # at rest for 2 s (widened), then moving
+    q[move, 0] += 0.5 * (t[move] - 2.0) ** 2
+    qd = np.zeros_like(q)
+    qd[move, 0] = t[move] - 2.0
+    tau = np.array([model.dynamics.gravity(x) for x in q])
+    tau[(t > 1.0) & (t < 1.3), 1] += 40.0              # a push while at rest: flagged
+    res = run_offline(model, t, q, qd, tau)
+    assert res.collision[:, 1].any() and np.ptp(res.threshold[:, 0]) > 0.1
+    fig = residual_figure(model, res)
+    try:
+        for i, ax in enumerate(fig.axes[:model.n]):
+            lines = [ln.get_ydata() for ln in ax.get_lines()]
+            assert any(np.array_equal(y, res.threshold[:, i]) for y in lines), f"joint {i + 1}: no effective threshold"
+            assert any(np.array_equal(y, -res.threshold[:, i]) for y in lines)
+        shaded = [c for c in fig.axes[1].collections if isinstance(c, PolyCollection)]
+        assert shaded, "flagged span of joint 2 not shaded"
+        assert not [c for c in fig.axes[5].collections if isinstance(c, PolyCollection)] or res.collision[:, 5].any()
+    finally:
+        plt.close(fig)

@@ -9,6 +9,8 @@ def _cmd_observe(a) -> int:
     ev = s["events"]
     print(f"{s['samples']} samples, {len(ev)} collision event(s); "
           + ", ".join(f"{j}: max|r| {v['max_abs']:.3g} N·m" for j, v in s["per_joint"].items()))
+    if s.get("advice"):
+        print(s["advice"])
     print(f"wrote {a.out}/residual.csv, summary.json" + ("" if a.no_plot else ", residual.png"))
     return 0
 

@@ -60,6 +60,25 @@ def residual_columns(res: ObserverResult, n: int) -> dict[str, np.ndarray]:
     return cols
 
 
+NEXT_COMMANDS = ("cobot-observer identify (friction from free-motion recordings), cobot-observer diagnose "
+                 "(which effects the model misses), cobot-observer calibrate (thresholds from collision-free "
+                 "recordings)")
+
+
+def model_advice(model: ArmModel) -> str | None:
+    """One line when the model is still the untuned default: no friction effects and/or the
+    default thresholds (params.OBSERVER_DEFAULTS, i.e. no calibration), else None."""
+    from cobot_observer_core.params import OBSERVER_DEFAULTS
+    issues = []
+    if not any(model.friction_terms):
+        issues.append("no friction effects (the residual carries all the friction)")
+    if model.params.observer.get("thresholds", OBSERVER_DEFAULTS["thresholds"]) == OBSERVER_DEFAULTS["thresholds"]:
+        issues.append(f"the default {OBSERVER_DEFAULTS['thresholds']:g} N·m thresholds, not calibrated")
+    if not issues:
+        return None
+    return f"note: this model has {' and '.join(issues)}; next: {NEXT_COMMANDS}"
+
+
 def observe(urdf, params, recording, out_dir, plot: bool = True) -> dict:
     model = load_model(urdf, params)
     rec = read_recording(recording, model.n)
@@ -67,6 +86,7 @@ def observe(urdf, params, recording, out_dir, plot: bool = True) -> dict:
     res = observe_recording(model, rec)
     summary = summarize(model, res)
     summary["recording"] = str(recording)
+    summary["advice"] = model_advice(model)
     summary["command_inputs"] = rec.command is not None     # q_d/qd_d decide where joints rest
     summary["fault_samples"] = int(np.count_nonzero(res.fault))   # time not advancing (flags asserted)
     from cobot_observer_core import MomentumObserver
