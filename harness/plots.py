@@ -55,6 +55,62 @@ def plot_residual(path: Path, model, rec, res, title: str | None = None) -> None
     plt.close(fig)
 
 
+#: line styles that tell overlapping runs apart (solid, dashed, dotted, dash-dot)
+STYLES = ("-", "--", ":", "-.")
+
+
+def agreement_figure(t, runs: dict[str, np.ndarray], truth: tuple[str, np.ndarray] | None, joint_names,
+                     title: str, min_range: float = 1e-9, min_signal_range: float = 1.0):
+    """Left: the runs per joint on top of each other, each in its own colour, line style and width
+    (the first drawn widest, so identical curves stay visible), with the truth thin in black.
+    Right: each run minus the last one (the reference), on a y-range of at least ±``min_range``
+    [N·m], so that round-off is drawn as what it is, not autoscaled into apparent signal; the
+    left axes span at least ±``min_signal_range`` (a joint without contact stays visibly flat)."""
+    n = len(joint_names)
+    names = list(runs)
+    ref = names[-1]
+    fig, axes = plt.subplots(n, 2, figsize=(13, max(3.0, 1.7 * n)), sharex=True, squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 2]})
+    for i in range(n):
+        ax, dx = axes[i]
+        for k, name in enumerate(names):
+            ax.plot(t, runs[name][:, i], color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=2.4 - 0.7 * k, label=name)
+        if truth is not None:
+            ax.plot(t, truth[1][:, i], color="k", lw=0.6, label=truth[0])
+        ax.set_ylabel(f"{joint_names[i]}\n[N·m]", fontsize=7)
+        lo, hi = ax.get_ylim()
+        mid = 0.5 * (lo + hi)
+        if hi - lo < 2 * min_signal_range:
+            ax.set_ylim(mid - min_signal_range, mid + min_signal_range)
+        big = 0.0
+        for k, name in enumerate(names[:-1]):
+            d = runs[name][:, i] - runs[ref][:, i]
+            big = max(big, float(np.nanmax(np.abs(d))) if d.size else 0.0)
+            dx.plot(t, d, color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=0.8, label=f"{name} − {ref}")
+        half = max(min_range, 1.1 * big)
+        dx.set_ylim(-half, half)
+        dx.text(0.01, 0.92, f"max |Δ| {big:.2g} N·m", transform=dx.transAxes, fontsize=7, va="top")
+        for a in (ax, dx):
+            a.tick_params(labelsize=7)
+            a.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper left", ncol=len(names) + 1)
+    axes[0, 1].legend(fontsize=7, loc="upper right")
+    axes[0, 0].set_title("residual r", fontsize=8)
+    axes[0, 1].set_title(f"difference to the {ref} [N·m] (y-range at least ±{min_range:g})", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_agreement(path: Path, *args, **kwargs) -> None:
+    """:func:`agreement_figure` written to ``path``."""
+    fig = agreement_figure(*args, **kwargs)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def plot_signals(path: Path, t, series: dict[str, np.ndarray], joint_names, title: str,
                  ylabel: str = "N·m", thresholds=None) -> None:
     """Several (N, n) signals per joint, one subplot per joint."""

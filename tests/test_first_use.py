@@ -293,3 +293,25 @@ def test_residual_plot_draws_the_effective_thresholds_and_flagged_spans():
         assert not [c for c in fig.axes[5].collections if isinstance(c, PolyCollection)] or res.collision[:, 5].any()
     finally:
         plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# point 7: the demo plot tells the three runs apart and does not blow round-off up
+# ---------------------------------------------------------------------------------------------
+def test_agreement_plot_distinguishes_runs_and_keeps_round_off_small():
+    from cobot_observer.plots import agreement_figure, plt
+    t = np.linspace(0, 1, 200)
+    base = np.column_stack([np.sin(6 * t), 1e-4 * np.cos(3 * t)])
+    runs = {"a": base + 3e-14, "b": base - 2e-14, "ref": base}
+    fig = agreement_figure(t, runs, ("truth", base), ["j1", "j2"], "test", min_range=1e-9)
+    try:
+        left, right = fig.axes[0::2][:2], fig.axes[1::2][:2]
+        styles = [(ln.get_linestyle(), ln.get_color(), ln.get_linewidth()) for ln in left[0].get_lines()[:3]]
+        assert len({s[0] for s in styles}) == 3 and len({s[1] for s in styles}) == 3, styles
+        for dx in right:
+            lo, hi = dx.get_ylim()
+            assert hi - lo >= 2e-9, (lo, hi)          # 3e-14 round-off stays a flat line near 0
+        lo, hi = left[1].get_ylim()
+        assert hi - lo >= 2.0                          # a 1e-4 N·m signal is not blown up to full height
+    finally:
+        plt.close(fig)

@@ -20,7 +20,7 @@ def _cmd(a) -> int:
     from ..build import REPO, build, model_files
     from ..detection.observe import observe
     from ..outputs import staged_output, write_json
-    from ..plots import plot_signals
+    from ..plots import plot_agreement
     from ..progress import progress_print
     from ..recording import recording_columns, write_csv
     from ..cosim.scenarios import load_scenario, observer_params, run_scenario
@@ -49,8 +49,12 @@ def _cmd(a) -> int:
             names = [k] if k in ("filter_tau", "friction_compensation") else [f"{k}[{i}]" for i in range(1, n + 1)]
             starts += [x for nm in names for x in (nm, str(v).lower())]
         from ..hosts.fmpy_cli import simulate_cli
-        run = simulate_cli(obs_fmu, fm_out, ["--input-file", str(rec), "--output-interval", repr(dt),
-                                             "--stop-time", repr(float(t[-1] + dt)), "--start-values", *starts])
+        fm_args = ["--input-file", str(rec), "--output-interval", repr(dt),
+                   "--stop-time", repr(float(t[-1] + dt)), "--start-values", *starts]
+        run = simulate_cli(obs_fmu, fm_out, fm_args)
+        # the same command on the files as they end up in --out (for a user to rerun it)
+        fm_command = fmpy_command(obs_fmu, [str(out / Path(x).relative_to(stage)) if x.startswith(str(stage))
+                                            else x for x in fm_args], out / "fmpy_simulate.csv")
         if not run.ok:
             raise RuntimeError(f"fmpy simulate failed (exit {run.returncode}): {run.stderr.strip()[-500:]}")
         if run.exit_abort:
@@ -66,13 +70,14 @@ def _cmd(a) -> int:
         summary = observe(urdf, params, rec, stage / "observe")
         agree = {"offline_vs_fmpy_simulate_max_abs": float(np.abs(res.r - r_fmpy).max()),
                  "offline_vs_cosim_max_abs": float(np.abs(res.r - r_cosim).max())}
-        plot_signals(stage / "residual_three_ways.png", t,
-                     {"co-simulation (observer FMU)": r_cosim, "fmpy simulate (observer FMU)": r_fmpy,
-                      "offline API": res.r, "tau_ext (truth)": pick("tau_ext")},
-                     model.joint_names, "demo: paper simulation 1, the residual three ways")
+        plot_agreement(stage / "residual_three_ways.png", t,
+                       {"co-simulation (observer FMU)": r_cosim, "fmpy simulate (observer FMU)": r_fmpy,
+                        "offline API": res.r}, ("tau_ext (truth)", pick("tau_ext")),
+                       model.joint_names, "demo: paper simulation 1, the residual three ways")
         write_json(stage / "demo.json", {"fmus": [str(p) for p in built], "cosim": {
-            k: s[k] for k in ("detected", "detection_delay", "false_alarms")}, "agreement": agree,
+            k: s[k] for k in ("detected", "detection_delay", "false_alarms")}, "agreement": agree, "fmpy_simulate_command": fm_command,
             "observe_events": summary["events"]})
+    print(f"fmpy simulate, as run (rerun it to reproduce {out}/fmpy_simulate.csv):\n  {fm_command}")
     print(f"co-simulation: detected={s['detected']} delay={s['detection_delay']:.3f} s "
           f"false_alarms={s['false_alarms']}")
     print(f"observer FMU under fmpy simulate vs offline API: max |dr| = "
@@ -80,6 +85,21 @@ def _cmd(a) -> int:
           f"{agree['offline_vs_cosim_max_abs']:.2e} N·m")
     print(f"plots: {out}/residual_three_ways.png, {out}/cosim/residual_observer.png, {out}/observe/residual.png")
     return 0
+
+
+def fmpy_command(fmu, args: list[str], output: Path) -> str:
+    """The shell line of an ``fmpy simulate`` run (with the exit-time malloc tunable it ran with,
+    docs/interop.md): fmpy is the venv's console script next to this Python."""
+    import shlex
+
+    from ..hosts.environment import EXIT_SAFE_TUNABLE
+    fmpy = Path(sys.executable).with_name("fmpy")
+    try:
+        fmpy = fmpy.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return " ".join([f"GLIBC_TUNABLES={EXIT_SAFE_TUNABLE}", shlex.quote(str(fmpy)), "simulate", shlex.quote(str(fmu)),
+                     *map(shlex.quote, args), "--output-file", shlex.quote(str(output))])
 
 
 def register(sub) -> None:
