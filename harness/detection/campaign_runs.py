@@ -33,6 +33,9 @@ def run_one(run: dict, plant_fmu: str, observer_fmu: str) -> dict:
            "wall_s": time.perf_counter() - t0}
     for name in OBSERVERS:
         out[f"r_{name}"] = res.observers[name]["r"].astype(np.float32)
+    if any(run["observers"][name].get("command_inputs") for name in OBSERVERS):
+        # the observers read the command: the statistics need it to know where they widen
+        out.update(q=res.plant["q"], q_d=res.plant["q_d"], qd_d=res.plant["qd_d"])
     return out
 
 
@@ -43,29 +46,32 @@ def save_run(path: Path, result: dict, run: dict) -> None:
     meta.update({k: result[k] for k in ("max_contact_force", "max_abs_tau_ext", "faults", "wall_s")})
     np.savez_compressed(tmp, contact=result["contact"], qd_filtered=result["qd_filtered"],
                         q_filtered=result["q_filtered"],
+                        **{k: result[k] for k in ("q", "q_d", "qd_d") if k in result},
                         **{f"r_{n}": result[f"r_{n}"] for n in OBSERVERS}, meta=json.dumps(meta))
     os.replace(tmp, path)
 
 
 def load_run(path: Path, model=None, step: float | None = None) -> dict:
     """A run file; with ``model``: plus ``rest_weight`` (N, n), where the observer widens at rest
-    (flags.py: the standstill weight where the joint rests by its rules, no command inputs)."""
+    (flags.py: the standstill weight where the joint rests by its rules; by the command when the run
+    recorded one, i.e. its observers had command inputs)."""
     with np.load(path) as z:
         d = {k: z[k] for k in z.files if k != "meta"}
         d["meta"] = json.loads(str(z["meta"]))
     if model is not None:
-        d["rest_weight"] = rest_weight(model, np.arange(len(d["contact"])) * step,
-                                       d["q_filtered"], d["qd_filtered"].astype(float))
+        command = (d["q_d"], d["qd_d"]) if "q_d" in d else None
+        d["rest_weight"] = rest_weight(model, np.arange(len(d["contact"])) * step, d["q_filtered"],
+                                       d["qd_filtered"].astype(float), d.get("q"), command)
     return d
 
 
-def rest_weight(model, t, qf, qdf) -> np.ndarray:
-    """The observer's standstill weight over a run, without command inputs (flags.py)."""
+def rest_weight(model, t, qf, qdf, q=None, command=None) -> np.ndarray:
+    """The observer's standstill weight over a run (flags.py), with or without its command."""
     from cobot_observer_core import MomentumObserver
     from cobot_observer_core.flags import rest_ok_offline, standstill_weight
     fs = MomentumObserver(model).flag_settings()
     w = standstill_weight(qdf, fs.standstill_velocity)
-    return np.where(rest_ok_offline(fs, t, qf, qdf, None), w, 0.0)
+    return np.where(rest_ok_offline(fs, t, qf, qdf, q, command), w, 0.0)
 
 
 # -- execution -------------------------------------------------------------------------------------
