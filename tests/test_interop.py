@@ -1,15 +1,19 @@
 """Our FMUs and SSP in FMI importers this project did not write: ecos (C++ CLI) and DNV libcosim.
 
-Skips only where a host's Python package is not installed (CI installs ``ecospy``,
-``libcosimpy`` and Debian's ``libtbb12``; a missing libtbb12 fails, it does not skip).
+Skips only where a host's Python package is not installed, or for ecos where the system library
+libtbb.so.12 is missing (the skip reason gives the install line, apt-get install libtbb12). With the
+environment variable CI set (.ci/run sets CI=true and installs libtbb12 itself) a missing libtbb.so.12
+fails instead.
 Reference: the offline API for the observer alone, our fmpy master (``cobot-observer cosim``)
 for the plant and the SSP. Tolerances: libcosim exchanges doubles (1e-9); ecos writes its
 CSV with 6 decimals (``std::to_string``), so 1e-6 is its print resolution.
 """
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -26,6 +30,46 @@ HAVE = {h: importlib.util.find_spec(m) is not None
 TOL = {"ecos": 1e-6, "libcosim": 1e-9}
 HOSTS = [pytest.param(h, marks=pytest.mark.skipif(not HAVE[h], reason=f"{h} host package not installed"))
          for h in ("ecos", "libcosim")]
+TBB, TBB_INSTALL = "libtbb.so.12", "apt-get install libtbb12"
+
+
+def libtbb_present() -> bool:
+    try:
+        ctypes.CDLL(TBB)
+        return True
+    except OSError:
+        return False
+
+
+def in_ci(env=os.environ) -> bool:
+    return env.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def require_ecos_system_libs(env=os.environ, have_tbb=None) -> None:
+    """ecos's binary links libtbb.so.12: without it skip with the install line, under CI fail."""
+    if libtbb_present() if have_tbb is None else have_tbb:
+        return
+    why = f"the ecos host needs Intel TBB ({TBB} not found): {TBB_INSTALL}"
+    if in_ci(env):
+        pytest.fail(f"{why}; CI is set and .ci/run installs it, so this is a failure, not a skip")
+    pytest.skip(why)
+
+
+@pytest.fixture(autouse=True)
+def _ecos_needs_libtbb(request):
+    """Every test that runs ecos (host parameter "ecos" or "ecos" in its name) needs libtbb.so.12."""
+    params = getattr(getattr(request.node, "callspec", None), "params", {})
+    if params.get("host") == "ecos" or "ecos" in request.node.originalname:
+        require_ecos_system_libs()
+
+
+def test_missing_libtbb_skips_with_the_install_line_and_fails_under_ci():
+    with pytest.raises(pytest.skip.Exception, match=r"apt-get install libtbb12"):
+        require_ecos_system_libs(env={}, have_tbb=False)
+    with pytest.raises(pytest.fail.Exception, match=r"apt-get install libtbb12.*CI is set"):
+        require_ecos_system_libs(env={"CI": "true"}, have_tbb=False)
+    require_ecos_system_libs(env={"CI": "true"}, have_tbb=True)      # present: neither
+    assert not in_ci({"CI": ""}) and not in_ci({"CI": "false"}) and in_ci({"CI": "1"})
 N, DT = 300, 0.01
 
 
@@ -268,6 +312,7 @@ def test_native_host_needs_the_venv_bin_first_on_path_pythonpath_is_not_enough(t
     which PYTHONPATH entries do not process; the venv's bin first on PATH does."""
     import os
 
+    require_ecos_system_libs()                  # runs ecos (its name does not say so)
     from cobot_observer.hosts.ecos import run_ecos
     from cobot_observer.hosts.environment import native_env
     from cobot_observer.hosts.runs import HostError, probe_fmu
