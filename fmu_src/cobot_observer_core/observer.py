@@ -347,8 +347,7 @@ def time_segments(t, inputs) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
     segments, faults, skips = [], [], []
     cur: list[int] = [0]
     t_prev, last, restart_after = t[0], 0, None
-    dt = np.diff(t)
-    if np.all(dt > 0):                       # the common case, without a Python loop
+    if np.all(np.diff(t) > 0):               # the common case, without a Python loop
         return [np.arange(N)], np.zeros(0, int), np.zeros(0, int)
     for k in range(1, N):
         if restart_after is not None:
@@ -389,9 +388,9 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     n = model.n
     check_inputs(t, q, qd, tau, n, time_faults=True)
     command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
-    segs, faults, skips = time_segments(t, np.hstack([q, qd, tau]))
-    if len(segs) == 1 and len(segs[0]) == len(t):
+    if np.all(np.diff(t) > 0):               # the common case: one stretch, nothing to split
         return _run_segment(model, t, q, qd, tau, filter_tau, command)
+    segs, faults, _repeats = time_segments(t, np.hstack([q, qd, tau]))
     parts = [_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
                           None if command is None else (command[0][ix], command[1][ix])) for ix in segs]
     N = len(t)
