@@ -46,8 +46,12 @@ def branch_weights(qd, band: float = DEFAULT_ZERO_VELOCITY_BAND):
 
 
 def smooth_sign(qd, band: float = DEFAULT_ZERO_VELOCITY_BAND):
-    """Continuous sgn(qd): clip(qd/band, -1, 1) (2w-1 of :func:`direction_weight`)."""
-    return 2.0 * direction_weight(qd, band) - 1.0
+    """Continuous sgn(qd): clip(qd/band, -1, 1) (2w-1 of :func:`direction_weight`; the compiled
+    kernel computes it the same way, qd * (1/band))."""
+    qd = np.asarray(qd, dtype=float)
+    if band <= 0.0:
+        return np.sign(qd)
+    return np.clip(qd * (1.0 / band), -1.0, 1.0)
 
 
 def fourier_position(q, b1, b2, b3, b4):
