@@ -75,8 +75,9 @@ def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict]
                    else np.zeros_like(e))
         wo = [selector.rmse(pred_wo, j) for j in range(n)]
         wi = [selector.rmse(fit.pred, j) for j in range(n)]
-        worse = [names[j] for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
-        why = (f"in the final refit it makes the held-out RMSE of {', '.join(worse)} worse" if worse
+        worse = [f"{names[j]} {wo[j]:.4g} → {wi[j]:.4g} N·m (tolerance {selector.harm_tolerance(j):.2g})"
+                 for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
+        why = (f"in the final refit it makes the held-out RMSE worse: {', '.join(worse)}" if worse
                else magnitude_problem(t.cand, fit.term_params(k), unc[k]))
         if why is not None:
             fails.append((sum(a * a - b * b for a, b in zip(wo, wi)), k, why))

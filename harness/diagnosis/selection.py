@@ -425,7 +425,8 @@ class Selector:
             rejected = []
             for t in sorted(ok, key=lambda t: -t.gain):     # rules (d) and (e), best first
                 worse = self.worse_joints(t)
-                why = (f"makes the held-out RMSE of {', '.join(self.ctx.names[j] for j in worse)} worse"
+                why = ("makes the held-out RMSE worse: " + ", ".join(
+                    f"{self.ctx.names[j]} {t.rmse_before[j]:.4g} → {t.rmse_after[j]:.4g} N·m" for j in worse)
                        if worse else self.interval_problem(t, w))
                 if why is None:
                     break
