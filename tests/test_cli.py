@@ -8,10 +8,10 @@ from cobot_observer.cli import main
 from cobot_observer.recording import recording_columns, write_csv
 
 
-def _rec(path, n=2, N=300, dt=0.002, bump=None):
+def _rec(path, n=2, N=300, dt=0.002, bump=None, scale=1.0):
     t = np.arange(N) * dt
-    q = 0.3 * np.sin(np.outer(t, np.arange(1, n + 1)))
-    qd = 0.3 * np.arange(1, n + 1) * np.cos(np.outer(t, np.arange(1, n + 1)))
+    q = scale * 0.3 * np.sin(np.outer(t, np.arange(1, n + 1)))
+    qd = scale * 0.3 * np.arange(1, n + 1) * np.cos(np.outer(t, np.arange(1, n + 1)))
     tau = np.zeros((N, n))
     write_csv(path, recording_columns(t, q, qd, tau))
     return path

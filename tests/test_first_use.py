@@ -16,25 +16,12 @@ import time
 import numpy as np
 import pytest
 
-from cobot_observer.cli import main, make_parser
+from cobot_observer.cli import make_parser
 from cobot_observer.recording import (plausibility_problems, read_recording, recording_columns,
                                       write_csv)
+from test_cli import _rec, _run
 
 HEAVY = ("numpy", "scipy", "matplotlib", "pinocchio", "fmpy", "dartpy", "tqdm", "dask")
-
-
-def _rec(path, n=2, N=300, dt=0.002, scale=1.0):
-    t = np.arange(N) * dt
-    q = scale * 0.3 * np.sin(np.outer(t, np.arange(1, n + 1)))
-    qd = scale * 0.3 * np.arange(1, n + 1) * np.cos(np.outer(t, np.arange(1, n + 1)))
-    write_csv(path, recording_columns(t, q, qd, np.zeros((N, n))))
-    return path
-
-
-def _run(capsys, *args):
-    code = main([str(a) for a in args])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 def _one_error(code, err, needle):
