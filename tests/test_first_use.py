@@ -169,7 +169,7 @@ def test_fitting_tools_refuse_degrees_unless_forced(tmp_path, planar2r, capsys, 
     rec = _rec(tmp_path / "deg.csv", scale=100.0, N=2000)     # |q| up to 30: degrees
     out = tmp_path / ("o.json" if tool == "calibrate" else "o")
     code, _, err = _run(capsys, tool, "--urdf", planar2r, rec, "--out", out)
-    lines = [x for x in err.strip().splitlines() if "warning" not in x]
+    lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and lines[0].startswith("cobot-observer: error:"), err
     assert "degrees" in lines[0] and "--force" in lines[0], err
     assert not out.exists()

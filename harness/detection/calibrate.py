@@ -187,9 +187,9 @@ def read_all(model: ArmModel, paths: Sequence[str | Path], force: bool = False) 
     """Read (and validate) every recording before any is observed; implausible data (degrees?)
     are refused unless ``force``."""
     recs = [read_recording(path, model.n) for path in paths]
+    refuse_implausible(recs, force, "calibrate")               # one error line, before any warning
     for rec in recs:
         warn(rec.warnings)
-    refuse_implausible(recs, force, "calibrate")
     return recs
 
 

@@ -81,9 +81,9 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
     model.require_observer_expressible("diagnose")
     recs = [read_recording(p, model.n) for p in recordings]
     vrecs = [read_recording(p, model.n) for p in validate]
+    refuse_implausible(recs + vrecs, force, "diagnose")       # one error line, before any warning
     for r in recs + vrecs:
         warn(r.warnings)
-    refuse_implausible(recs + vrecs, force, "diagnose")
     data_warnings = [w for r in recs + vrecs for w in r.warnings]
     ds = make_dataset(recs, vrecs, model.n, opt)
     ctx = Context(ds, model)

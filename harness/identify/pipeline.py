@@ -325,9 +325,9 @@ def identify(urdf, params, recordings, out_dir, *, settings: Settings | None = N
     recs = [read_recording(p, model.n) for p in recordings]
     held_out = [read_recording(p, model.n) for p in validate]
     gw = [w for r in recs + held_out for w in r.warnings]
+    refuse_implausible(recs + held_out, force, "identify")    # one error line, before any warning
     if not quiet:
         warn(gw)
-    refuse_implausible(recs + held_out, force, "identify")
     paths = [str(p) for p in recordings]
     it = bar(recs, total=len(recs), desc="filter + model torque", unit="rec") if progress else recs
     sigs = [signals(model, rec, s) for rec in it]
