@@ -229,3 +229,27 @@ def build_native(model: str | None = None, urdf: str | Path | None = None, param
         if progress:
             progress(built[-1])
     return built
+
+
+def compile_dynamics_library(urdf: str | Path, params, dest_dir: str | Path) -> Path:
+    """The generated model terms alone as a shared library with visible symbols (``COBS_DYN``,
+    ``cobs_kinematics``, ``cobs_terms``, ``cobs_point_jacobian``, ``cobs_force_estimate``): the tests
+    compare them with pinocchio through ctypes."""
+    urdf = Path(urdf)
+    p = params if isinstance(params, Params) else (load_params(params) if params is not None else Params())
+    model = load_model(urdf, p)
+    dest = Path(dest_dir)
+    dest.mkdir(parents=True, exist_ok=True)
+    generate.generate(dest, "dynamics", "{0}", urdf, p, model)
+    shutil.copy2(C_DIR / "cobs_native.h", dest / "cobs_native.h")
+    tag = hashlib.sha256((dest / "cobs_model.c").read_bytes()).hexdigest()[:10]
+    out = dest / f"cobs_dynamics_{tag}.so"         # a new name per model: dlopen caches by path
+    cc = c_compiler()
+    if cc is None:
+        raise ModelError("no C compiler found (set CC, or install gcc)")
+    cmd = [cc, *[f for f in CFLAGS if f != "-fvisibility=hidden"], "-I", str(dest), "-o", str(out),
+           str(C_DIR / "cobs_dynamics.c"), str(dest / "cobs_model.c"), "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ModelError(f"compiling the model terms failed: {res.stderr.strip()[:2000]}")
+    return out

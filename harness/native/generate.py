@@ -152,7 +152,7 @@ def dynamics_constants(model: ArmModel, obs: MomentumObserver) -> dict:
     fe = obs.force_estimator
     if fe is not None:
         frame = pm.frames[fe.fid]
-        parent = int(getattr(frame, "parentJoint", getattr(frame, "parent", 0)))
+        parent = int(frame.parentJoint if hasattr(type(frame), "parentJoint") else frame.parent)
         out["tcp_joint"] = parent - 1
         out["tcp_p"] = np.asarray(frame.placement.translation)
         out["force_eps"], out["force_lambda_max"] = fe.eps, fe.lambda_max
