@@ -59,6 +59,17 @@ def test_fmu_step_section(bench):
         assert lo * (1 - 1e-9) <= r <= hi * (1 + 1e-9)
 
 
+def test_native_step_section(bench):
+    _, b = bench
+    for name, n in (("cobot6r", 6), ("iiwa14", 7)):
+        s = b["native_step"][name]
+        assert s["joints"] == n and s["observer_step"].startswith("observer step: native")
+        assert s["native_vs_pythonfmu_max_abs_diff_r"] < 1e-9
+        assert s["collision_stream"]["collision_at_end"] and s["collision_stream"]["contact_link_at_end"] == n - 1
+        for k in ("native", "native_collision", "trivial_native", "pythonfmu"):
+            assert s[k]["rounds"] == QUICK.fmu_rounds and _finite_pos(s[k]["median_us"])
+
+
 def test_offline_cosim_memory_sections(bench):
     _, b = bench
     o = b["offline"]
@@ -80,7 +91,7 @@ def test_offline_cosim_memory_sections(bench):
 def test_targets_and_report(bench):
     out, b = bench
     rows = b["targets"]
-    assert len(rows) == 6
+    assert len(rows) == 7
     for t in rows:
         assert isinstance(t["pass"], bool) and math.isfinite(t["measured"])
         if not t["what"].startswith("memory"):
@@ -92,5 +103,6 @@ def test_targets_and_report(bench):
         assert sum(g["share"] for g in p["by_group"]) == pytest.approx(1.0, abs=1e-6)
         assert p["top_functions"]
     md = (out / "bench.md").read_text()
-    assert md.count("**PASS**") + md.count("**FAIL**") == 6
+    assert md.count("**PASS**") + md.count("**FAIL**") == 7
+    assert rows[6]["measured"] == b["native_step"]["iiwa14"]["ratios"]["native_over_trivial_native"]
     assert "cobot-observer bench --quick" in md

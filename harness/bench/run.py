@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from .measure import FULL, QUICK, RSS_GROWTH_LIMIT, TRACEMALLOC_GROWTH_LIMIT
-from .sections import bench_cosim, bench_fmu_step, bench_memory, bench_offline
+from .sections import bench_cosim, bench_fmu_step, bench_memory, bench_native_step, bench_offline
 
 
 # -- targets -------------------------------------------------------------------------------------
@@ -66,6 +66,16 @@ def targets(res: dict) -> list[dict]:
          "op": "<=", "target": 1.2,
          "detail": f"{mem['step_time_us_first_decile']:.1f} us -> {mem['step_time_us_last_decile']:.1f} us"},
     ]
+    nat = res.get("native_step", {}).get("iiwa14")
+    if nat is not None:
+        q = nat["ratios"]
+        rows.append({"what": "native observer FMU, 7 joints, one full step through fmpy vs trivial native FMU "
+                             "(C wrapper floor)",
+                     "measured": q["native_over_trivial_native"], "unit": "x", "op": "<=", "target": 1.25,
+                     "detail": f"{nat['native']['median_us']:.1f} us vs {nat['trivial_native']['median_us']:.1f} us; "
+                               f"in collision {nat['native_collision']['median_us']:.1f} us "
+                               f"({q['native_collision_over_trivial_native']:.2f}x); pythonfmu FMU "
+                               f"{nat['pythonfmu']['median_us']:.1f} us"})
     for r in rows:
         ok = r["measured"] <= r["target"] if r["op"] == "<=" else r["measured"] >= r["target"]
         if r["what"].startswith("memory"):
@@ -107,6 +117,7 @@ def run_bench(quick: bool = False, log=print, bar_factory=None) -> dict:
         with tempfile.TemporaryDirectory(prefix="cobot_bench_") as tmp:
             stages.set_description("bench: FMU step")
             res["fmu_step"], prof = bench_fmu_step(cfg, Path(tmp), log)
+            res["native_step"] = bench_native_step(cfg, log)
             stages.update(1)
         stages.set_description("bench: offline")
         res["offline"], prof2 = bench_offline(cfg, log)
@@ -169,6 +180,20 @@ def markdown(res: dict, command: str) -> str:
     o = res["offline"]
     wrap = ", ".join(f"{k} {v['ratios']['fmu_minus_direct_us']:.1f} µs" for k, v in res["fmu_step"].items())
     step_used = "; ".join(f"{k}: {v['observer_step']}" for k, v in res["fmu_step"].items())
+    if res.get("native_step"):
+        L += ["", "### Native observer FMU (`cobot-observer build --native`, docs/native_fmu.md)", "",
+              ("| model | native FMU via fmpy | in collision | trivial native FMU | pythonfmu FMU | "
+               "native/trivial | in collision/trivial | pythonfmu/native |"), "|---|---|---|---|---|---|---|---|"]
+        for name, r in res["native_step"].items():
+            q = r["ratios"]
+            L.append(f"| {name} ({r['joints']} j) | {r['native']['median_us']:.1f} | "
+                     f"{r['native_collision']['median_us']:.1f} | {r['trivial_native']['median_us']:.1f} | "
+                     f"{r['pythonfmu']['median_us']:.1f} | {q['native_over_trivial_native']:.2f} | "
+                     f"{q['native_collision_over_trivial_native']:.2f} | {q['pythonfmu_over_native']:.2f} |")
+        same_n = ", ".join(f"{k} {v['native_vs_pythonfmu_max_abs_diff_r']:.2g} N·m" for k, v in res["native_step"].items())
+        L += ["", (f"The trivial native FMU is the same FMI layer compiled with a doStep that does nothing. "
+                   f"\"In collision\": a contact torque of 3x the threshold on the last joint but one, so every "
+                   f"step flags it and evaluates the force estimate. Native vs pythonfmu FMU: max |dr| = {same_n}.")]
     L += ["", (f"The observer FMU's log: {step_used}. It computes the residual of the numpy reference: "
                f"max |r_FMU - r_MomentumObserver| = {same}; the compiled step called directly vs the numpy "
                f"step: {same_c}. FMU minus its step called directly (the wrapper's share, median over "

@@ -88,6 +88,58 @@ def bench_fmu_step(cfg: BenchConfig, tmp: Path, log) -> tuple[dict, dict]:
     return out, profiles
 
 
+def bench_native_step(cfg: BenchConfig, log) -> dict:
+    """The native observer FMU (docs/native_fmu.md) through fmpy, against the trivial native FMU with the
+    same interface and C layer (the C wrapper's floor: fmpy's calls + get/set) and the pythonfmu FMU;
+    also while a collision is flagged every step (contact isolation and the force estimate run)."""
+    from ..native.fmu import build_native_fmu
+    out = {}
+    for name in MODELS:
+        urdf, params = model_files(name)
+        model = load_model(urdf, params)
+        n = model.n
+        native = build_native_fmu(urdf, params, BUILD_CACHE, name, reuse=True)
+        trivial = build_native_fmu(urdf, params, BUILD_CACHE, name, trivial=True, reuse=True)
+        py = build_fmu("observer", urdf, params, BUILD_CACHE, name, reuse=True)
+        _, q, qd, tau = synthetic_motion(model, int(10 * RATE))
+        rows = np.hstack([q, qd, tau]).tolist()
+        j = n - 2                                  # a contact torque on the last joint but one: link n-1
+        tau_c = tau.copy()
+        tau_c[:, j] += 3.0 * model.settings.thresholds[j]
+        rows_c = np.hstack([q, qd, tau_c]).tolist()
+        a, b = FmuStepper(native, f"check_native_{name}", rows), FmuStepper(py, f"check_py_{name}", rows)
+        a(300)
+        b(300)
+        diff = float(np.max(np.abs(np.subtract(a.outputs()[:n], b.outputs()[:n]))))
+        native_step = a.observer_step
+        a.close()
+        b.close()
+        blocks = {"native": FmuStepper(native, f"native_{name}", rows),
+                  "native_collision": FmuStepper(native, f"native_col_{name}", rows_c),
+                  "trivial_native": FmuStepper(trivial, f"trivial_native_{name}", rows),
+                  "pythonfmu": FmuStepper(py, f"pythonfmu_{name}", rows)}
+        times = interleaved(blocks, {k: cfg.fmu_steps for k in blocks}, cfg.fmu_rounds,
+                            {k: cfg.fmu_warmup for k in blocks})
+        col = blocks["native_collision"].inst
+        link = col.fmu.getInteger([col.vr("contact_link")])[0]
+        flagged = col.fmu.getBoolean([col.vr("collision")])[0]
+        for blk in blocks.values():
+            blk.close()
+        out[name] = {
+            "joints": n, "observer_step": native_step, "native_vs_pythonfmu_max_abs_diff_r": diff,
+            "collision_stream": {"contact_joint": j + 1, "torque_added": 3.0 * float(model.settings.thresholds[j]),
+                                 "contact_link_at_end": int(link), "collision_at_end": bool(flagged)},
+            **{k: _us(v) for k, v in times.items()},
+            "ratios": {"native_over_trivial_native": ratio(times, "native", "trivial_native"),
+                       "native_collision_over_trivial_native": ratio(times, "native_collision", "trivial_native"),
+                       "pythonfmu_over_native": ratio(times, "pythonfmu", "native")}}
+        r = out[name]
+        log(f"native fmu step {name}: {r['native']['median_us']:.1f} us (in collision "
+            f"{r['native_collision']['median_us']:.1f} us), trivial native {r['trivial_native']['median_us']:.1f} us, "
+            f"pythonfmu FMU {r['pythonfmu']['median_us']:.1f} us")
+    return out
+
+
 def bench_offline(cfg: BenchConfig, log) -> tuple[dict, dict]:
     urdf, params = model_files("iiwa14")
     model = load_model(urdf, params)
