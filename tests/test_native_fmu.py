@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import importlib.util
 import json
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -497,9 +498,23 @@ def test_sources_compile_with_fmpy(cobot, tmp_path):
         for item in z.namelist():
             if not item.startswith("binaries/"):
                 dst.writestr(item, z.read(item))
-    cp = subprocess.run([sys.executable, "-m", "fmpy", "compile", str(src)], capture_output=True, text=True,
-                        timeout=600)
-    assert cp.returncode == 0, cp.stdout + cp.stderr
+    if shutil.which("cmake"):
+        cp = subprocess.run([sys.executable, "-m", "fmpy", "compile", str(src)], capture_output=True, text=True,
+                            timeout=600)
+        assert cp.returncode == 0, cp.stdout + cp.stderr
+    else:                 # no CMake: compile what <SourceFiles> lists, as an importer without fmpy would
+        d = tmp_path / "unzipped"
+        with zipfile.ZipFile(src) as z:
+            z.extractall(d)
+            md = ET.fromstring(z.read("modelDescription.xml"))
+        units = [f.get("name") for f in md.find("CoSimulation/SourceFiles")]
+        ident = md.find("CoSimulation").get("modelIdentifier")
+        lib = d / "binaries" / "linux64" / f"{ident}.so"
+        lib.parent.mkdir(parents=True)
+        subprocess.run(["cc", "-O2", "-std=c99", "-fPIC", "-shared", "-I", str(d / "sources"), "-o", str(lib),
+                        *(str(d / "sources" / u) for u in units), "-lm"], check=True)
+        with zipfile.ZipFile(src, "a") as z:
+            z.write(lib, f"binaries/linux64/{ident}.so")
     with zipfile.ZipFile(src) as z:
         assert any(n.startswith("binaries/") for n in z.namelist())
     model = cobot["model"]
