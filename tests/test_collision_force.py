@@ -1,11 +1,20 @@
-"""Issue 6: reaction modes, force estimation, isolation, the Table 3 sweep (quick)."""
+"""Issue 6: reaction modes, force estimation, isolation; issue 13: the Table 3 sweep as the paper ran
+it (clean thresholds, the paper's layout and claims, the real UR10e pushes)."""
+import csv
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from cobot_observer.build import build_fmu, model_files
-from cobot_observer.detection.collision_force import Run, plan, run_sweep, write_outputs
 from cobot_observer.cosim import ObserverSpec, run_cosim
+from cobot_observer.detection import collision_force as CF
+from cobot_observer.detection.collision_force import Run, plan, run_sweep
+from cobot_observer.detection.table3_report import trip_force, write_outputs
 from cobot_observer_core import load_model
+
+UR10E = Path(__file__).resolve().parents[2] / "shared" / "data" / "ur10e"
 
 
 @pytest.fixture(scope="module")
@@ -64,19 +73,111 @@ def test_force_estimate_static_push_within_10_percent(cobot):
     assert link >= 5
 
 
-def test_quick_sweep_outputs(tmp_path):
-    rows = run_sweep(quick=True, workers=2, progress=False)
-    assert len(rows) == 16
-    s = write_outputs(tmp_path, rows)
-    head = (tmp_path / "forces.csv").read_text().splitlines()[0].split(",")
-    assert head[:8] == ["speed_mm_s", "threshold", "compensation", "direction", "repetition",
-                        "peak_force_N", "detected", "detection_delay"]
-    assert (tmp_path / "force_vs_speed.png").stat().st_size > 5000
-    assert "Table 3" in (tmp_path / "table3.md").read_text()
-    # physics sanity the sweep must show: faster impacts hit harder at the same threshold
-    comp7 = {(r["direction"], r["speed_mm_s"]): r["peak_force_N"] for r in rows
-             if r["compensation"] and r["threshold"] == 7.0}
-    for d in ("vertical+", "lateral-"):
-        assert comp7[(d, 350)] > comp7[(d, 100)]
-    assert all(r["detected"] for r in rows if r["threshold"] == 7.0)
-    assert s["runs"] == 16
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """The quick sweep (what CI runs) and its outputs."""
+    out = tmp_path_factory.mktemp("table3")
+    res = run_sweep(quick=True, workers=2, progress=False)
+    summary = write_outputs(out, res)
+    return res, summary, out
+
+
+def test_quick_sweep_structure(quick):
+    res, s, out = quick
+    speeds, ths, dirs, reps = CF.sweep_cells(True)
+    with open(out / "forces.csv") as f:
+        rows = list(csv.DictReader(f))
+    head = list(rows[0])
+    assert head[:10] == ["speed_mm_s", "threshold", "compensation", "direction", "repetition", "peak_force_N",
+                         "detected", "detection_delay", "false_alarm_before_contact", "region"]
+    assert "threshold_kind" in head
+    kinds = {r["threshold_kind"] for r in rows}
+    assert kinds == {"fixed", "clean"}
+    fixed = [r for r in rows if r["threshold_kind"] == "fixed"]
+    clean = [r for r in rows if r["threshold_kind"] == "clean"]
+    assert len(fixed) == len(speeds) * len(ths) * 2 * len(dirs) * reps
+    assert len(clean) == len(speeds) * len(dirs) * reps
+    assert set(s["clean_threshold"]) == {"compensated", "uncompensated"}
+    assert all(r["compensation"] == "False" and float(r["threshold"]) == s["clean_threshold"]["uncompensated"]
+               for r in clean)
+    # the same motions and seeds: at its clean threshold the uncompensated observer never alarms before contact
+    assert not any(r["false_alarm_before_contact"] == "True" for r in clean)
+    assert all(r["detected"] == "True" for r in clean)
+    # friction of a real arm's size: without compensation the clean threshold is several times higher
+    assert s["clean_threshold"]["uncompensated"] > 2 * s["clean_threshold"]["compensated"] > 0
+    # at 7 N.m the uncompensated residual is above the threshold before any contact
+    assert all(r["false_alarm_before_contact"] == "True" for r in fixed
+               if r["compensation"] == "False" and float(r["threshold"]) == 7.0)
+    assert all(r["detected"] == "True" for r in fixed if r["compensation"] == "True" and float(r["threshold"]) == 7.0)
+    comp7 = {(r["direction"], int(r["speed_mm_s"])): float(r["peak_force_N"]) for r in fixed
+             if r["compensation"] == "True" and float(r["threshold"]) == 7.0}
+    for d in dirs:
+        assert comp7[(d, 350)] > comp7[(d, 100)]          # faster impacts hit harder
+    assert [c["claim"] for c in s["claims"]] == [1, 2, 3, 4]
+    assert all("holds" in c for c in s["claims"])
+    md = (out / "table3.md").read_text()
+    assert "58.37" in md and "38.16" in md and "Set separately" not in md      # the paper's numbers, its layout
+    assert f"{s['clean_threshold']['uncompensated']:g}" in md
+    assert (out / "force_vs_speed.png").stat().st_size > 5000
+    js = json.loads((out / "summary.json").read_text())
+    assert js["clean_threshold"] == s["clean_threshold"]
+    for k in ("compensated", "uncompensated"):
+        assert js["clean_threshold_detail"][k]["verified"] is True
+
+
+def test_clean_threshold_is_the_smallest_without_false_alarm(quick):
+    """Re-run every collision-free run of the quick sweep with the observer stopping the arm: none alarms
+    at the clean threshold, and the run that sets it alarms slightly below it."""
+    res, s, _ = quick
+    plant, observer = CF.sweep_fmus()
+    args = (str(plant), str(observer), str(CF.SWEEP_URDF), str(CF.SWEEP_PARAMS))
+    for kind in ("compensated", "uncompensated"):
+        th = s["clean_threshold"][kind]
+        comp = kind == "compensated"
+        for f in res.free:
+            run = Run(f["speed_mm_s"], 0.0, comp, f["direction"], f["repetition"])
+            assert not CF.check_free(run, th, comp, *args)["alarm"], (kind, f["direction"], f["speed_mm_s"])
+        w = res.clean[kind]["run"]
+        run = Run(w["speed_mm_s"], 0.0, comp, w["direction"], w["repetition"])
+        assert CF.check_free(run, 0.99 * th, comp, *args)["alarm"], kind
+
+
+def test_from_csv_rebuilds_the_same_summary(quick, tmp_path):
+    res, s, out = quick
+    back = CF.load_sweep(out / "forces.csv")
+    assert back.clean["uncompensated"]["threshold"] == s["clean_threshold"]["uncompensated"]
+    assert back.clean["compensated"]["verified"] is True        # the check runs come from summary.json
+    s2 = write_outputs(tmp_path, back)
+    assert s2["mean_peak_force"] == pytest.approx(s["mean_peak_force"], rel=1e-9)
+    assert s2["clean_threshold"] == s["clean_threshold"]
+    # a forces.csv from before the clean threshold (no threshold_kind column) still reads, as "fixed"
+    with open(out / "forces.csv") as f:
+        lines = f.read().splitlines()
+    old = tmp_path / "old.csv"
+    old.write_text("\n".join(",".join(x.split(",")[:-1]) for x in lines) + "\n")
+    assert {r["threshold_kind"] for r in CF.read_forces(old)} == {"fixed"}
+
+
+def test_trip_force_head_start():
+    g = np.array([0.5, -0.2])             # N.m per N of contact force
+    # joint 1 starts at +4 N.m with the contact torque's sign: 7 N.m is reached after (7 - 4)/0.5 = 6 N
+    assert trip_force(np.array([4.0, 0.0]), g, 7.0)[:3] == (pytest.approx(6.0), 0, True)
+    # the same residual against the contact torque's sign: (7 + 4)/0.5 = 22 N (joint 2 would need 7/0.2 = 35 N)
+    f, j, aligned = trip_force(np.array([-4.0, 0.0]), g, 7.0)
+    assert (f, j, aligned) == (pytest.approx(22.0), 0, False)
+    assert trip_force(np.array([8.0, 0.0]), g, 7.0)[0] < 0          # above the threshold before contact
+
+
+@pytest.mark.skipif(not UR10E.is_dir(), reason="../shared/data/ur10e not present")
+def test_ur10e_pushes_at_clean_thresholds():
+    from cobot_observer.detection.ur10e_pushes import push_check
+    u = push_check(UR10E)
+    c, n = u["observers"]["compensated"], u["observers"]["uncompensated"]
+    assert c["free_motion_quiet"] and n["free_motion_quiet"]          # clean: no alarm on free motion
+    assert len(c["bursts"]) == 4 and c["all_flagged"]
+    for b in c["bursts"]:
+        assert b["delay"] >= 0 and b["peak_r_over_threshold"] > 1.0
+    # without compensation the clean thresholds of the big joints are far higher, and the push margins lower
+    for j in ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint"):
+        assert n["thresholds"][j] > 1.5 * c["thresholds"][j]
+    assert all(bn["peak_r_over_threshold"] < bc["peak_r_over_threshold"] for bc, bn in zip(c["bursts"], n["bursts"]))

@@ -6,6 +6,17 @@ effective mass m_H of ISO/TS 15066, held in place by a soft posture spring).
 The observer's ``collision`` stops the arm (reaction_mode 1: stop and hold,
 like stop category 0); the peak contact force is recorded. Sweep: TCP speed x
 threshold x friction compensation x direction x repetition (noise seed).
+
+The sweep arm is cobot6r with friction of a real arm's size (``SWEEP_PARAMS``:
+the UR10e's identified Coulomb + viscous friction per direction, scaled by rated
+torque; models/cobot6r/README.md section 9); the plant's truth is a LuGre
+stick-slip law derived from it (``SWEEP_TRUTH``), not the observer's law.
+
+As in the paper, the uncompensated observer also runs at its *clean* threshold
+(the paper's "set separately"): the smallest single threshold with no false alarm
+over collision-free runs of the same motions and noise seeds, found here from
+those runs (``clean_thresholds``) and checked by re-running the run that sets it
+at that threshold (no alarm) and 0.5 % below it (an alarm).
 """
 from __future__ import annotations
 
@@ -21,9 +32,14 @@ import numpy as np
 
 from cobot_observer_core import load_model
 
-from ..build import build_fmu, model_files
+from ..build import MODELS_DIR, build_fmu
 from ..cosim.master import ObserverSpec, run_cosim
 from ..cosim.scenarios import BUILD_CACHE
+
+# the sweep arm (models/cobot6r/README.md, section 9): the observer's model and the plant's truth
+SWEEP_URDF = MODELS_DIR / "cobot6r" / "cobot6r.urdf"
+SWEEP_PARAMS = MODELS_DIR / "cobot6r" / "table3_params.json"
+SWEEP_TRUTH = MODELS_DIR / "cobot6r" / "table3_plant.json"
 
 # ISO/TS 15066 Annex A: body-region stiffness [N/mm], effective mass [kg] (Table A.3) and
 # maximum permissible quasi-static force [N] (Table A.2); transient contact allows 2x that force.
@@ -38,6 +54,9 @@ SPEEDS = (100, 250, 350, 450, 550)          # mm/s, the paper's Table 3
 THRESHOLDS = (7.0, 20.0, 35.0)              # N.m
 Q0 = (0.5, -0.2, 0.8, -0.3, 0.6, 0.2)       # rad: TCP well inside the workspace, sigma_min(J_v) = 0.26
 T_START, T_RAMP, T_CONTACT, T_AFTER = 0.05, 0.10, 0.30, 0.60
+CLEAN_QUANTUM = 1e-3                        # N.m: clean thresholds are rounded up to this
+CLEAN_CHECK_BELOW = 0.995                   # the check: 0.5 % below the clean threshold must alarm
+KINDS = ("compensated", "uncompensated")
 
 
 @dataclass(frozen=True)
@@ -48,6 +67,7 @@ class Run:
     direction: str
     repetition: int
     region: str = "hand"
+    threshold_kind: str = "fixed"       # "fixed" (7, 20, 35 N.m) or "clean" (found from collision-free runs)
 
 
 def plan(run: Run, model) -> dict:
@@ -76,14 +96,74 @@ def plan(run: Run, model) -> dict:
     }
 
 
+def free_plan(run: Run, model) -> dict:
+    """The same motion and noise seed without the obstacle (a collision-free run)."""
+    return {k: v for k, v in plan(run, model).items() if not k.startswith("obstacle_")}
+
+
+def _observer(observer_fmu: str, name: str, threshold: float, compensation: bool) -> ObserverSpec:
+    return ObserverSpec(name, Path(observer_fmu), {"threshold": threshold, "contact_threshold": 0.5 * threshold,
+                                                   "friction_compensation": compensation})
+
+
+_KIND_MODELS: dict = {}
+
+
+def kind_model(urdf: str, params: str, kind: str):
+    """The observer's model with friction compensation on (compensated) or off (cached per process)."""
+    key = (str(urdf), str(params), kind)
+    if key not in _KIND_MODELS:
+        from cobot_observer_core.params import load_params
+        p = load_params(params)
+        p.observer["friction_compensation"] = kind == "compensated"
+        _KIND_MODELS[key] = load_model(urdf, p.copy())
+    return _KIND_MODELS[key]
+
+
+def simulate_free(run: Run, plant_fmu: str, observer_fmu: str, urdf: str, params: str,
+                  step: float = 0.001) -> dict:
+    """One collision-free run with both observers (thresholds out of reach, nothing stops the arm).
+
+    Per observer kind: per joint the largest |r| - widening, i.e. the threshold above which this run
+    raises no alarm (the observer alarms on |r| > threshold + widening at rest). The widening is the
+    offline observer's on the same measured signals (it equals the FMU's; ``offline_dr`` is the
+    largest difference of the two residuals)."""
+    from cobot_observer_core import run_offline
+    model = load_model(urdf, params)
+    obs = [_observer(observer_fmu, k, 1e9, k == "compensated") for k in KINDS]
+    res = run_cosim(Path(plant_fmu), free_plan(run, model), obs, step, T_CONTACT + T_AFTER)
+    out = {"speed_mm_s": run.speed_mm_s, "direction": run.direction, "repetition": run.repetition}
+    for k in KINDS:
+        r = res.observers[k]["r"]
+        off = run_offline(kind_model(urdf, params, k), res.time, res.plant["q"], res.plant["qd"], res.plant["tau"])
+        widen = np.zeros_like(r) if off.widening is None else off.widening
+        a = np.abs(r) - widen
+        i = np.unravel_index(int(np.argmax(a)), a.shape)
+        ic = int(np.searchsorted(res.time, T_CONTACT - 1e-9))
+        out[k] = {"max_abs_r": a.max(axis=0).tolist(), "joint": int(i[1]), "time": float(res.time[i[0]]),
+                  "r_at_contact": r[ic].tolist(),
+                  "widened_at_peak": bool(widen[i] > 0), "offline_dr": float(np.abs(off.r - r).max())}
+    return out
+
+
+def check_free(run: Run, threshold: float, compensation: bool, plant_fmu: str, observer_fmu: str,
+               urdf: str, params: str, step: float = 0.001) -> dict:
+    """The collision-free run with the observer at ``threshold`` and its flag stopping the arm:
+    does it raise a (false) alarm, and when."""
+    model = load_model(urdf, params)
+    res = run_cosim(Path(plant_fmu), free_plan(run, model), [_observer(observer_fmu, "o", threshold, compensation)],
+                    step, T_CONTACT + T_AFTER, connect_stop=True)
+    col = np.asarray(res.observers["o"]["collision"], bool)
+    return {"threshold": threshold, "alarm": bool(col.any()),
+            "first_alarm": float(res.time[np.argmax(col)]) if col.any() else None}
+
+
 def simulate(run: Run, plant_fmu: str, observer_fmu: str, urdf: str, params: str,
              step: float = 0.001) -> dict:
     """One co-simulated impact; returns the forces.csv row (plus diagnostics)."""
     model = load_model(urdf, params)
     pp = plan(run, model)
-    obs = ObserverSpec("observer", Path(observer_fmu),
-                       {"threshold": run.threshold, "contact_threshold": 0.5 * run.threshold,
-                        "friction_compensation": run.compensation})
+    obs = _observer(observer_fmu, "observer", run.threshold, run.compensation)
     res = run_cosim(Path(plant_fmu), pp, [obs], step, T_CONTACT + T_AFTER, connect_stop=True)
     t = res.time
     F = res.plant["contact_force"]
@@ -101,124 +181,147 @@ def simulate(run: Run, plant_fmu: str, observer_fmu: str, urdf: str, params: str
                                                           if touching.any() else None)}
 
 
-def sweep_runs(quick: bool, reps: int | None = None) -> list[Run]:
+def sweep_cells(quick: bool, reps: int | None = None):
+    """(speeds, fixed thresholds, directions, repetitions) of the sweep."""
     if quick:
-        speeds, ths, dirs, n = (100, 350), (7.0, 35.0), ("vertical+", "lateral-"), reps or 1
-    else:
-        speeds, ths, dirs, n = SPEEDS, THRESHOLDS, tuple(DIRECTIONS), reps or 10
-    return [Run(s, th, c, d, r) for s, th, c, d, r in
+        return (100, 350), (7.0, 35.0), ("vertical+", "lateral+", "lateral-"), reps or 1
+    return SPEEDS, THRESHOLDS, tuple(DIRECTIONS), reps or 10
+
+
+def free_runs(quick: bool, reps: int | None = None) -> list[Run]:
+    """The collision-free runs: every motion (speed, direction) and noise seed of the sweep."""
+    speeds, _, dirs, n = sweep_cells(quick, reps)
+    return [Run(s, 0.0, False, d, r, threshold_kind="free") for s, d, r in itertools.product(speeds, dirs, range(n))]
+
+
+def sweep_runs(quick: bool, reps: int | None = None, clean: dict | None = None) -> list[Run]:
+    """Impacts: both observers at the fixed thresholds, and the uncompensated one at its clean
+    threshold (``clean["uncompensated"]``, when given)."""
+    speeds, ths, dirs, n = sweep_cells(quick, reps)
+    runs = [Run(s, th, c, d, r) for s, th, c, d, r in
             itertools.product(speeds, ths, (True, False), dirs, range(n))]
+    if clean is not None:
+        runs += [Run(s, clean["uncompensated"], False, d, r, threshold_kind="clean")
+                 for s, d, r in itertools.product(speeds, dirs, range(n))]
+    return runs
 
 
-FORCE_COLUMNS = ["speed_mm_s", "threshold", "compensation", "direction", "repetition", "peak_force_N",
-                 "detected", "detection_delay", "false_alarm_before_contact", "region"]
+def clean_thresholds(free: list[dict], joints: list[str]) -> dict:
+    """Per observer kind: the smallest single threshold with no false alarm over the collision-free
+    runs (the largest |r| - widening over runs, joints and samples, rounded up to CLEAN_QUANTUM), the
+    per-joint values and the run that sets it. The observer alarms on |r| > threshold + widening, so
+    at this threshold none of these runs alarms and just below it the setting run does."""
+    out = {}
+    for k in KINDS:
+        per = np.max([f[k]["max_abs_r"] for f in free], axis=0)
+        worst = max(free, key=lambda f: max(f[k]["max_abs_r"]))
+        steps = round(1.0 / CLEAN_QUANTUM)
+        out[k] = {"threshold": math.ceil(float(per.max()) * steps - 1e-9) / steps,
+                  "peak_abs_r": float(per.max()),
+                  "per_joint": {j: float(v) for j, v in zip(joints, per)},
+                  "joint": joints[worst[k]["joint"]], "time": worst[k]["time"],
+                  "run": {"speed_mm_s": worst["speed_mm_s"], "direction": worst["direction"],
+                          "repetition": worst["repetition"]}}
+    return out
 
 
-def run_sweep(quick: bool, workers: int = 2, reps: int | None = None, progress=True) -> list[dict]:
-    urdf, params = model_files("cobot6r")
-    plant = build_fmu("plant", urdf, params, BUILD_CACHE, "cobot6r", reuse=True)
-    observer = build_fmu("observer", urdf, params, BUILD_CACHE, "cobot6r", reuse=True)
-    runs = sweep_runs(quick, reps)
-    rows: list[dict] = []
-    from ..progress import bar
-    pb = bar(total=len(runs), desc="collision-force", unit="run") if progress else None
-    args = (str(plant), str(observer), str(urdf), str(params))
+@dataclass
+class SweepResult:
+    rows: list[dict]                      # forces.csv
+    free: list[dict]                      # collision-free runs (free_runs.csv)
+    clean: dict                           # clean_thresholds(...) plus the check runs
+    joints: list[str]
+
+
+def _pool_map(fn, jobs, args, workers, pb):
+    out = [None] * len(jobs)
     if workers <= 1:
-        for r in runs:
-            rows.append(simulate(r, *args))
+        for i, job in enumerate(jobs):
+            out[i] = fn(*job, *args)
             if pb:
                 pb.update(1)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            futs = [ex.submit(simulate, r, *args) for r in runs]
-            for f in as_completed(futs):
-                rows.append(f.result())
-                if pb:
-                    pb.update(1)
+        return out
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        futs = {ex.submit(fn, *job, *args): i for i, job in enumerate(jobs)}
+        for f in as_completed(futs):
+            out[futs[f]] = f.result()
+            if pb:
+                pb.update(1)
+    return out
+
+
+def sweep_fmus() -> tuple[Path, Path]:
+    plant = build_fmu("plant", SWEEP_URDF, SWEEP_TRUTH, BUILD_CACHE, "cobot6r_table3_truth", reuse=True)
+    observer = build_fmu("observer", SWEEP_URDF, SWEEP_PARAMS, BUILD_CACHE, "cobot6r_table3", reuse=True)
+    return plant, observer
+
+
+def run_sweep(quick: bool, workers: int = 2, reps: int | None = None, progress=True) -> SweepResult:
+    """Collision-free runs -> clean thresholds (checked) -> impacts at fixed and clean thresholds."""
+    plant, observer = sweep_fmus()
+    joints = load_model(SWEEP_URDF, SWEEP_PARAMS).joint_names
+    args = (str(plant), str(observer), str(SWEEP_URDF), str(SWEEP_PARAMS))
+    from ..progress import bar
+    free_list = free_runs(quick, reps)
+    pb = bar(total=len(free_list), desc="collision-free", unit="run") if progress else None
+    free = _pool_map(simulate_free, [(r,) for r in free_list], args, workers, pb)
     if pb:
         pb.close()
-    rows.sort(key=lambda x: (x["direction"], x["speed_mm_s"], not x["compensation"], x["threshold"],
-                             x["repetition"]))
-    return rows
+    clean = clean_thresholds(free, joints)
+    checks = []
+    for k in KINDS:
+        w = clean[k]["run"]
+        run = Run(w["speed_mm_s"], 0.0, k == "compensated", w["direction"], w["repetition"])
+        for th in (clean[k]["threshold"], round(CLEAN_CHECK_BELOW * clean[k]["threshold"], 6)):
+            checks.append((k, (run, th, k == "compensated")))
+    runs = sweep_runs(quick, reps, {k: clean[k]["threshold"] for k in KINDS})
+    pb = bar(total=len(runs) + len(checks), desc="collision-force", unit="run") if progress else None
+    done = _pool_map(simulate, [(r,) for r in runs], args, workers, pb)
+    checked = _pool_map(check_free, [c[1] for c in checks], args, workers, pb)
+    if pb:
+        pb.close()
+    for (k, _), res in zip(checks, checked):
+        clean[k].setdefault("check", []).append(res)
+    for k in KINDS:
+        at, below = clean[k]["check"]
+        clean[k]["verified"] = bool(not at["alarm"] and below["alarm"])
+    done.sort(key=lambda x: (x["direction"], x["speed_mm_s"], not x["compensation"], x["threshold_kind"] != "fixed",
+                             x["threshold"], x["repetition"]))
+    free.sort(key=lambda x: (x["direction"], x["speed_mm_s"], x["repetition"]))
+    return SweepResult(done, free, clean, joints)
 
 
 def mean_table(rows: list[dict]) -> dict:
-    """(direction, speed) -> {(compensation, threshold): mean peak force, n, detected share}."""
+    """(direction, speed) -> {(compensation, threshold_kind, threshold): [rows]}."""
     out: dict = {}
     for r in rows:
         key = (r["direction"], r["speed_mm_s"])
-        cell = out.setdefault(key, {}).setdefault((r["compensation"], r["threshold"]), [])
+        cell = out.setdefault(key, {}).setdefault((r["compensation"], r["threshold_kind"], r["threshold"]), [])
         cell.append(r)
     return out
 
 
-def trend_notes(rows: list[dict]) -> list[str]:
-    """Compare with the paper's trend (force grows with speed and threshold; compensation lowers
-    it and evens it out across directions) using the measured means."""
-    tab = mean_table(rows)
-    notes = []
-
-    def mean(d, s, c, th):
-        cell = tab.get((d, s), {}).get((c, th), [])
-        return float(np.mean([x["peak_force_N"] for x in cell])) if cell else None
-
-    speeds = sorted({r["speed_mm_s"] for r in rows})
-    ths = sorted({r["threshold"] for r in rows})
-    dirs = sorted({r["direction"] for r in rows})
-    mono_speed = all(np.all(np.diff([mean(d, s, True, th) for s in speeds]) > 0)
-                     for d in dirs for th in ths if None not in [mean(d, s, True, th) for s in speeds])
-    notes.append(f"with compensation, mean peak force {'grows' if mono_speed else 'does NOT always grow'} "
-                 "with TCP speed in every direction and threshold (paper: grows)")
-    mono_th = all(np.all(np.diff([mean(d, s, True, th) for th in ths]) >= 0)
-                  for d in dirs for s in speeds if None not in [mean(d, s, True, th) for th in ths])
-    notes.append(f"with compensation, mean peak force {'grows' if mono_th else 'does NOT always grow'} "
-                 "with the threshold (paper: grows)")
-    lower = [(mean(d, s, True, th), mean(d, s, False, th)) for d in dirs for s in speeds for th in ths]
-    lower = [(a, b) for a, b in lower if a is not None and b is not None]
-    share = np.mean([a <= b for a, b in lower]) if lower else float("nan")
-    notes.append(f"compensation gives a lower or equal mean peak force in {100 * share:.0f}% of the "
-                 f"{len(lower)} (direction, speed, threshold) cells (paper: lower)")
-    for c in (True, False):
-        spread = []
-        for s in speeds:
-            for th in ths:
-                vals = [mean(d, s, c, th) for d in dirs]
-                vals = [v for v in vals if v is not None]
-                if len(vals) > 1:
-                    spread.append(np.std(vals) / max(np.mean(vals), 1e-9))
-        if spread:
-            notes.append(f"{'with' if c else 'without'} compensation, the spread across directions "
-                         f"(std/mean over directions, averaged) is {100 * np.mean(spread):.1f}%")
-    if lower and share < 0.5:
-        notes.append(
-            "where this differs from the paper: in these head-on impacts the contact pushes against the "
-            "motion, and so does friction; the uncompensated residual (r ~ -tau_f) therefore starts with a "
-            "head start of the same sign as the contact torque and crosses a given threshold earlier. "
-            "Compensation removes that head start, so at the SAME threshold it is not faster. Its benefit is "
-            "that the threshold can be low without false alarms in any motion (simulation 2, "
-            "docs/paper_sim2_variants.md) and that detection does not depend on whether the contact "
-            "torque happens to add to or oppose the friction torque")
-    fa = [r for r in rows if r["false_alarm_before_contact"]]
-    if fa:
-        by = sorted({(r["compensation"], r["threshold"]) for r in fa})
-        notes.append("false alarms before contact (run stopped before touching): "
-                     + ", ".join(f"{'comp' if c else 'no comp'} {th:g} N.m: "
-                                 f"{sum(1 for r in fa if (r['compensation'], r['threshold']) == (c, th))}"
-                                 for c, th in by))
-    return notes
+FORCE_COLUMNS = ["speed_mm_s", "threshold", "compensation", "direction", "repetition", "peak_force_N",
+                 "detected", "detection_delay", "false_alarm_before_contact", "region", "threshold_kind"]
+OPTIONAL_COLUMNS = {"threshold_kind": "fixed"}     # forces.csv written before the clean threshold
 
 
-def read_forces(path: Path) -> list[dict]:
-    """Rows of a forces.csv written by :func:`write_outputs` (to rebuild table and plot)."""
+def _table_text(path: Path, what: str):
     import io
 
     from cobot_observer_core import ModelError
     from cobot_observer_core.params import read_text_file
-    text = read_text_file(path, "forces table")
+    text = read_text_file(path, what)
     if not text.strip():
-        raise ModelError(f"forces table {path}: file is empty")
-    reader = csv.DictReader(io.StringIO(text))
-    missing = [c for c in FORCE_COLUMNS if c not in (reader.fieldnames or [])]
+        raise ModelError(f"{what} {path}: file is empty")
+    return csv.DictReader(io.StringIO(text))
+
+
+def read_forces(path: Path) -> list[dict]:
+    """Rows of a forces.csv written by ``write_outputs`` (to rebuild table and plot)."""
+    from cobot_observer_core import ModelError
+    reader = _table_text(path, "forces table")
+    missing = [c for c in FORCE_COLUMNS if c not in (reader.fieldnames or []) and c not in OPTIONAL_COLUMNS]
     if missing:
         raise ModelError(f"forces table {path}: missing columns {missing}")
     rows = []
@@ -236,77 +339,84 @@ def read_forces(path: Path) -> list[dict]:
 
 def _force_row(r: dict) -> dict:
     """One forces.csv row back into typed values (raises on a malformed row)."""
+    kind = r.get("threshold_kind") or OPTIONAL_COLUMNS["threshold_kind"]
+    if kind not in ("fixed", "clean"):
+        raise ValueError(kind)
     return {"speed_mm_s": int(r["speed_mm_s"]), "threshold": float(r["threshold"]),
             "compensation": r["compensation"] == "True", "direction": r["direction"],
             "repetition": int(r["repetition"]), "peak_force_N": float(r["peak_force_N"]),
             "detected": r["detected"] == "True",
             "detection_delay": float(r["detection_delay"]) if r["detection_delay"] else None,
             "false_alarm_before_contact": r["false_alarm_before_contact"] == "True",
-            "region": r["region"]}
+            "region": r["region"], "threshold_kind": kind}
 
 
-def write_outputs(stage: Path, rows: list[dict], region: str = "hand") -> dict:
-    with open(stage / "forces.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FORCE_COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if r[k] is None else r[k]) for k in FORCE_COLUMNS})
-    tab = mean_table(rows)
-    cols = sorted({k for cells in tab.values() for k in cells}, key=lambda x: (not x[0], x[1]))
-    lines = ["| direction | TCP speed [mm/s] | " + " | ".join(
-        f"{'comp' if c else 'no comp'} {th:g} N·m" for c, th in cols) + " |",
-        "|---|---|" + "---|" * len(cols)]
-    for (d, s) in sorted(tab, key=lambda k: (k[0], k[1])):
-        cells = []
-        for key in cols:
-            cell = tab[(d, s)].get(key, [])
-            if not cell:
-                cells.append("")
-                continue
-            m = np.mean([x["peak_force_N"] for x in cell])
-            det = sum(x["detected"] for x in cell)
-            fa = sum(x["false_alarm_before_contact"] for x in cell)
-            cells.append(f"{m:.1f}" + (f" ({det}/{len(cell)} det.)" if det < len(cell) else "")
-                         + (f" [{fa} FA]" if fa else ""))
-        lines.append(f"| {d} | {s} | " + " | ".join(cells) + " |")
-    notes = trend_notes(rows)
-    reg = BODY_REGIONS[region]
-    (stage / "table3.md").write_text(
-        "# Mean peak contact force [N] (like the paper's Table 3)\n\n"
-        f"Body region: {region} (ISO/TS 15066: k = {reg['stiffness_N_per_mm']} N/mm, m_H = {reg['mass_kg']} kg, "
-        f"quasi-static limit {reg['force_quasi_static_N']} N, transient 2x). Reaction: stop and hold. "
-        "'det.' = runs in which the contact was detected; 'FA' = false alarm before contact.\n\n"
-        + "\n".join(lines) + "\n\n## Trend against the paper\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
-    plot_forces(stage / "force_vs_speed.png", rows, region)
-    summary = {"runs": len(rows), "region": region, "iso": reg, "notes": notes,
-               "mean_peak_force": {f"{d}|{s}|{'comp' if c else 'nocomp'}|{th:g}":
-                                   float(np.mean([x["peak_force_N"] for x in cell]))
-                                   for (d, s), cells in tab.items() for (c, th), cell in cells.items()}}
-    (stage / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+def free_columns(joints: list[str]) -> list[str]:
+    return (["observer", "speed_mm_s", "direction", "repetition"] + [f"max_abs_r[{j}]" for j in joints]
+            + ["peak_joint", "peak_time"] + [f"r_at_contact[{j}]" for j in joints])
 
 
-def plot_forces(path: Path, rows: list[dict], region: str) -> None:
-    from ..plots import plt
-    tab = mean_table(rows)
-    dirs = sorted({r["direction"] for r in rows})
-    ths = sorted({r["threshold"] for r in rows})
-    fig, axes = plt.subplots(1, len(dirs), figsize=(4 * len(dirs), 3.6), sharey=True, squeeze=False)
-    lim = BODY_REGIONS[region]["force_quasi_static_N"]
-    for ax, d in zip(axes[0], dirs):
-        speeds = sorted({s for (dd, s) in tab if dd == d})
-        for i, th in enumerate(ths):
-            for c, ls in ((True, "-"), (False, "--")):
-                ys = [np.mean([x["peak_force_N"] for x in tab[(d, s)].get((c, th), [])] or [np.nan])
-                      for s in speeds]
-                ax.plot(speeds, ys, ls, marker="o", color=f"C{i}", lw=1.2,
-                        label=f"{th:g} N·m {'comp' if c else 'no comp'}")
-        ax.axhline(lim, color="k", lw=1, ls=":", label=f"ISO/TS 15066 {region} {lim:g} N (quasi-static)")
-        ax.axhline(2 * lim, color="k", lw=1, ls="-.", label=f"transient {2 * lim:g} N")
-        ax.set_title(d)
-        ax.set_xlabel("TCP speed [mm/s]")
-    axes[0][0].set_ylabel("mean peak contact force [N]")
-    axes[0][-1].legend(fontsize=6, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def write_free(path: Path, free: list[dict], joints: list[str]) -> None:
+    """free_runs.csv: per collision-free run and observer kind, the peak |r| - widening per joint (where,
+    on which joint) and r per joint at the planned contact time (the residual a contact starts from)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(free_columns(joints))
+        for fr in free:
+            for k in KINDS:
+                w.writerow([k, fr["speed_mm_s"], fr["direction"], fr["repetition"]]
+                           + [f"{v:.6g}" for v in fr[k]["max_abs_r"]] + [joints[fr[k]["joint"]], f"{fr[k]['time']:.6g}"]
+                           + [f"{v:.6g}" for v in fr[k]["r_at_contact"]])
+
+
+def read_free(path: Path) -> tuple[list[dict], list[str]]:
+    """free_runs.csv back into simulate_free's dicts (and the joint names)."""
+    from cobot_observer_core import ModelError
+    reader = _table_text(path, "collision-free runs table")
+    names = reader.fieldnames or []
+    joints = [c[len("max_abs_r["):-1] for c in names if c.startswith("max_abs_r[")]
+    if not joints or names != free_columns(joints):
+        raise ModelError(f"collision-free runs table {path}: columns are not {free_columns(joints or ['j1'])}")
+    by: dict = {}
+    for lineno, r in enumerate(reader, start=2):
+        try:
+            key = (int(r["speed_mm_s"]), r["direction"], int(r["repetition"]))
+            if r["observer"] not in KINDS:
+                raise ValueError(r["observer"])
+            d = by.setdefault(key, {"speed_mm_s": key[0], "direction": key[1], "repetition": key[2]})
+            d[r["observer"]] = {"max_abs_r": [float(r[f"max_abs_r[{j}]"]) for j in joints],
+                                "joint": joints.index(r["peak_joint"]), "time": float(r["peak_time"]),
+                                "r_at_contact": [float(r[f"r_at_contact[{j}]"]) for j in joints]}
+        except (TypeError, ValueError, KeyError):
+            raise ModelError(f"collision-free runs table {path}: line {lineno} is malformed") from None
+    free = [d for d in by.values() if all(k in d for k in KINDS)]
+    if not free:
+        raise ModelError(f"collision-free runs table {path}: no complete runs")
+    return free, joints
+
+
+def load_sweep(forces_csv: Path) -> SweepResult:
+    """A sweep written before (forces.csv, free_runs.csv and summary.json's clean-threshold checks
+    from the same folder), to rebuild table and plot without simulating."""
+    from cobot_observer_core import ModelError
+    forces_csv = Path(forces_csv)
+    rows = read_forces(forces_csv)
+    free_csv = forces_csv.with_name("free_runs.csv")
+    if not free_csv.is_file():
+        raise ModelError(f"{free_csv} not found: the collision-free runs (clean thresholds) go with {forces_csv}")
+    free, joints = read_free(free_csv)
+    clean = clean_thresholds(free, joints)
+    summary = forces_csv.with_name("summary.json")
+    old = {}
+    if summary.is_file():
+        try:
+            old = json.loads(summary.read_text()).get("clean_threshold_detail", {})
+        except (ValueError, AttributeError):
+            old = {}
+    for k in KINDS:
+        prev = old.get(k, {}) if isinstance(old, dict) else {}
+        if isinstance(prev, dict) and prev.get("threshold") == clean[k]["threshold"] and "check" in prev:
+            clean[k]["check"], clean[k]["verified"] = prev["check"], prev.get("verified")
+        else:
+            clean[k]["check"], clean[k]["verified"] = [], None
+    return SweepResult(rows, free, clean, joints)
