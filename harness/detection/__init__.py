@@ -7,7 +7,10 @@ campaign.py         many co-simulations on Dask: thresholds, ROC, minimum force 
   campaign_runs.py    executing the runs on Dask (resumable)
   campaign_stats.py   thresholds, detection statistics, ROC, minimum detectable force
   campaign_report.py  results.csv, plots, report.md
-collision_force.py  the paper's Table 3: peak contact force vs TCP speed (``collision-force``)
+collision_force.py  the paper's Table 3: peak contact force vs TCP speed (``collision-force``): the sweep
+                    arm, collision-free runs -> clean thresholds, impacts; its parts:
+  table3_report.py    forces.csv, table3.md (the paper's layout and claims), plot, summary.json
+  ur10e_pushes.py     the real UR10e pushes at each observer's clean threshold (``--ur10e``)
 """
 from .calibrate import calibrate_recordings
 from .campaign import run_campaign
