@@ -55,6 +55,7 @@ def push_check(data_dir: str | Path) -> dict:
                            "peak_r_over_threshold": b["peak_r_over_threshold"], "peak_joint": b["peak_joint"]})
         out["observers"][kind] = {
             "model": (str(Path(params).relative_to(REPO)) if params else "nominal URDF (no parameter file)"),
+            "model_sha256": C.file_digest(params) if params else None,
             "thresholds": {j: float(v) for j, v in zip(cal.joints, cal.thresholds)},
             "threshold_at_rest": {j: float(a + b) for j, a, b in zip(cal.joints, cal.thresholds, cal.standstill_margin)},
             "free_motion_quiet": all(x["quiet"] for x in free_check),
@@ -78,7 +79,8 @@ def markdown(u: dict) -> list[str]:
              "| observer | model | " + " | ".join(joints) + " | free motion quiet |",
              "|---|---|" + "---|" * len(joints) + "---|"]
     for k, o in obs.items():
-        lines.append(f"| {k} | {o['model']} | " + " | ".join(
+        model = o["model"] + (f" (sha256 {o['model_sha256']})" if o.get("model_sha256") else "")
+        lines.append(f"| {k} | {model} | " + " | ".join(
             f"{o['thresholds'][j]:.2f} / {o['threshold_at_rest'][j]:.2f}" for j in joints)
             + f" | {'yes' if o['free_motion_quiet'] else 'NO'} |")
     lines += ["", "Per push (torque burst) of `20_01_22-push_pose_1.csv`: detection delay = first flag − burst "
