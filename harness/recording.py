@@ -80,7 +80,7 @@ def _joint_count(header: list[str], where: str) -> int:
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
         raise RecordingError(f"{where}: missing column{'s' if len(missing) > 1 else ''} {shown} "
-                             f"(a {n}-joint recording needs q[1..{n}], qd[1..{n}], tau[1..{n}])")
+                             f"(a {n}-joint recording needs the columns q[1..{n}], qd[1..{n}], tau[1..{n}])")
     return n
 
 

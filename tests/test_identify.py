@@ -262,7 +262,7 @@ def test_cli_errors_are_one_line_and_write_nothing(arm, tmp_path, capsys):
                      "--no-plot", *extra])
         err = capsys.readouterr().err
         assert code == 2, (extra, err)
-        errors = [ln for ln in err.splitlines() if "error" in ln]
+        errors = [ln for ln in err.splitlines() if "cobot-observer: error:" in ln]   # (tmp paths say "errors")
         assert len(errors) == 1 and msg in errors[0], err
         assert not out.exists()
     p = subprocess.run([sys.executable, "-m", "cobot_observer.cli", "identify", "--out", str(tmp_path / "o")],

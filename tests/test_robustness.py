@@ -414,7 +414,8 @@ def test_degrees_instead_of_radians_warns(files, tmp_path, cmd):
             "calibrate": ["calibrate", "--urdf", u, files["degrees"], "--out", tmp_path / "o.json"]}[cmd]
     rc, err = run_cli(argv)
     assert rc in (0, 2) and "Traceback" not in err
-    assert "warning:" in err and "degrees" in err
+    # observe warns; calibrate (like identify and diagnose) refuses such data unless --force
+    assert ("warning:" in err if cmd == "observe" else "error:" in err and "--force" in err) and "degrees" in err
 
 
 def test_every_file_reading_command_is_covered(files):
