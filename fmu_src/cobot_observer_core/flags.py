@@ -150,6 +150,19 @@ def _ffill_index(mask: np.ndarray) -> np.ndarray:
     return np.maximum.accumulate(idx, axis=0)
 
 
+def _first_beyond(x: np.ndarray, a: int, e: int, tol: float) -> int:
+    """First index in (a, e) where |x - x[a]| > tol, else e; searched in growing chunks, so a long
+    rest that re-anchors often costs its length, not its length squared."""
+    k, chunk = a, 256
+    while k < e:
+        stop = min(e, k + chunk)
+        out = np.flatnonzero(np.abs(x[k:stop] - x[a]) > tol)
+        if out.size:
+            return k + int(out[0])
+        k, chunk = stop, chunk * 2
+    return e
+
+
 def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
     """:meth:`FlagState.rest_ok` over a recording (N, n)."""
     still = np.abs(qdf) < s.standstill_velocity
@@ -171,8 +184,7 @@ def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
         for a, e in zip(starts, ends):
             # the rest restarts wherever the joint drifts beyond tol from its anchor
             while a < e:
-                out = np.flatnonzero(np.abs(x[a:e] - x[a]) > tol)
-                b = e if out.size == 0 else a + int(out[0])
+                b = _first_beyond(x, a, e, tol)
                 since[a:b, j] = t[a]
                 a = b
     return still & (t[:, None] - since >= s.dwell - TIME_EPS)

@@ -220,6 +220,7 @@ class Plant:
         n = self.n
         q0 = np.zeros(n) if q0 is None else np.asarray(q0, dtype=float)
         self.arm.reset(q0)
+        self._last_desired = None              # (t, stop_time, desired(t)) of the last control()
         self.t = 0.0
         self.stop_time = None
         self._stop_q = q0.copy()
@@ -258,7 +259,8 @@ class Plant:
     def commanded(self, t: float, q_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(q_d, qd_d): the position and velocity the controller commands at t (``desired``);
         under the floating reaction (no position command) the measured q and zero velocity."""
-        des = self.desired(t)
+        last = self._last_desired       # control() at the same instant evaluated it already
+        des = last[2] if last is not None and last[:2] == (t, self.stop_time) else self.desired(t)
         if des is None:
             return np.array(q_measured, dtype=float), np.zeros(self.n)
         return np.array(des[0], dtype=float), np.array(des[1], dtype=float)
@@ -266,6 +268,7 @@ class Plant:
     def control(self, t: float) -> np.ndarray:
         q, qd = self.arm.q, self.arm.qd
         des = self.desired(t)
+        self._last_desired = (t, self.stop_time, des)
         cm = self.ctrl_model
         if des is None:   # floating: gravity compensation only
             return cm.gravity(q)
