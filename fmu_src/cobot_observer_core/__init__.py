@@ -11,7 +11,7 @@ from .errors import InputError, ModelError
 
 __version__ = "0.1.0"
 _LAZY = {"ArmModel": "model", "load_model": "model", "MomentumObserver": "observer",
-         "ObserverResult": "observer", "run_offline": "observer", "Params": "params",
+         "ObserverResult": "observer", "run_offline": "offline", "Params": "params",
          "load_params": "params", "save_params": "params"}
 __all__ = sorted(["InputError", "ModelError", *_LAZY])
 

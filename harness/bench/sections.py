@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from cobot_observer_core import kernel, load_model
-from cobot_observer_core.observer import run_offline
+from cobot_observer_core.offline import run_offline
 
 from ..build import REPO, build_fmu, compile_kernel, model_files
 from .measure import (BenchConfig, MODELS, RATE, RSS_GROWTH_LIMIT, TRACEMALLOC_GROWTH_LIMIT, _us, interleaved,

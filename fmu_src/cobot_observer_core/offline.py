@@ -1,0 +1,172 @@
+"""The observer over a whole recording (the offline path): the same result as
+:meth:`~.observer.MomentumObserver.step` per sample, vectorised.
+
+Friction, measurement correction and the prefilter act on whole columns, pinocchio is
+mapped over the rows (``RigidBodyModel.observer_terms_batch``), the momentum update is a
+first-order recursion (``lfilter`` on uniform steps) and the flags come from
+:func:`.flags.offline_flags`. Time that does not advance splits the recording into
+stretches that each start afresh, as the streaming observer restarts (``time_check``).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .contact import contact_link_index
+from .errors import InputError
+from .filters import delay_offline, foh_coefficients, lowpass_offline, uniform_steps
+from .flags import offline_flags
+from .model import ArmModel
+from .observer import MomentumObserver, ObserverResult
+
+
+def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
+    """Shape, finiteness and (unless ``time_faults``) strictly increasing time of a recording."""
+    t = np.asarray(t)
+    if t.ndim != 1 or len(t) < 2:
+        raise InputError("a recording needs at least 2 samples")
+    for name, x in (("q", q), ("qd", qd), ("tau", tau)):
+        x = np.asarray(x)
+        if x.shape != (len(t), n):
+            raise InputError(f"{name} has shape {x.shape}, expected ({len(t)}, {n}) for {n} joints")
+        bad = ~np.isfinite(x)
+        if bad.any():
+            k, j = np.argwhere(bad)[0]
+            raise InputError(f"{name}[{j + 1}] is not finite at row {k + 1} (t={t[k]})")
+    if not np.all(np.isfinite(t)):
+        raise InputError("time has non-finite values")
+    dt = np.diff(t)
+    if not time_faults and np.any(dt <= 0):
+        k = int(np.argmax(dt <= 0)) + 1
+        raise InputError(f"time must increase strictly: row {k + 1} has t={t[k]} after t={t[k - 1]}")
+
+
+def time_segments(t, inputs) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """Split a recording where time does not advance, as :meth:`MomentumObserver.time_check` does.
+
+    Returns (segments: row indices each processed from a fresh start, fault rows, skipped rows:
+    exact repeats whose outputs are those of the row before).
+    """
+    N = len(t)
+    segments, faults, skips = [], [], []
+    cur: list[int] = [0]
+    t_prev, last, restart_after = t[0], 0, None
+    if np.all(np.diff(t) > 0):               # the common case, without a Python loop
+        return [np.arange(N)], np.zeros(0, int), np.zeros(0, int)
+    for k in range(1, N):
+        if restart_after is not None:
+            if t[k] > restart_after:         # the observer restarts here
+                restart_after, cur, t_prev, last = None, [k], t[k], k
+                continue
+            restart_after = t[k]
+            faults.append(k)
+            continue
+        if t[k] > t_prev:
+            cur.append(k)
+            t_prev, last = t[k], k
+        elif t[k] == t_prev and np.array_equal(inputs[k], inputs[last]):
+            skips.append(k)
+        elif t[k] < t_prev:
+            faults.append(k)
+            restart_after = t[k]
+            segments.append(np.array(cur))
+            cur = []
+        else:
+            faults.append(k)
+    segments.append(np.array(cur))
+    segments = [sg for sg in segments if len(sg)]
+    return segments, np.array(faults, int), np.array(skips, int)
+
+
+def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = None,
+                q_d=None, qd_d=None) -> ObserverResult:
+    """The observer over a whole recording; equals :meth:`MomentumObserver.step` per sample.
+
+    Vectorised: friction, measurement correction and the prefilter act on whole
+    columns; only the pinocchio calls run per sample. ``q_d``, ``qd_d`` (N, n): the commanded
+    motion, if recorded. Rows whose time does not advance are faults (every collision flag
+    set), exact repeats keep the outputs of the row before, as in the streaming observer.
+    """
+    t = np.asarray(t, dtype=float)
+    q, qd, tau = (np.asarray(x, dtype=float) for x in (q, qd, tau))
+    n = model.n
+    check_inputs(t, q, qd, tau, n, time_faults=True)
+    command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
+    if np.all(np.diff(t) > 0):               # the common case: one stretch, nothing to split
+        return _run_segment(model, t, q, qd, tau, filter_tau, command)
+    segs, faults, _repeats = time_segments(t, np.hstack([q, qd, tau]))
+    parts = [_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
+                          None if command is None else (command[0][ix], command[1][ix])) for ix in segs]
+    N = len(t)
+    first = parts[0]
+    out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
+                                                               dtype=getattr(first, f).dtype))
+           for f in ("r", "collision", "collision_any", "contact", "tau_f", "qd_filtered", "threshold",
+                     "contact_link", "force", "fault", "widening", "rest_weight")}
+    written = np.zeros(N, bool)
+    for ix, res in zip(segs, parts):
+        for f, arr in out.items():
+            if arr is not None:
+                arr[ix] = getattr(res, f)
+        written[ix] = True
+    # rows not processed: repeats and faults take the row before (faults: flags asserted)
+    for k in range(N):
+        if not written[k] and k > 0:
+            for f, arr in out.items():
+                if arr is not None:
+                    arr[k] = arr[k - 1]
+    if len(faults):
+        out["fault"][faults] = True
+        out["collision"][faults] = True
+        out["collision_any"][faults] = True
+    return ObserverResult(t, **out)
+
+
+def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command) -> ObserverResult:
+    """One stretch of strictly increasing time from a fresh observer."""
+    obs = MomentumObserver(model)
+    if filter_tau is not None:
+        obs.set_filter_tau(filter_tau)
+    n = model.n
+    q_raw = q
+    tau_c = obs._correct_torque(tau)
+    if np.any(model.time_delay):
+        q, qd = delay_offline(t, q, model.time_delay), delay_offline(t, qd, model.time_delay)
+    ftau = obs.filter.tau
+    if obs.friction_on_raw:
+        tau_f = obs._friction(q, qd)
+        y = lowpass_offline(t, np.hstack([q, qd, tau_c - tau_f]), ftau)
+        qf, qdf, net = y[:, :n], y[:, n:2 * n], y[:, 2 * n:]
+    else:
+        y = lowpass_offline(t, np.hstack([q, qd, tau_c]), ftau)
+        qf, qdf = y[:, :n], y[:, n:2 * n]
+        tau_f = obs._friction(qf, qdf)
+        net = y[:, 2 * n:] - tau_f
+    N = len(t)
+    p, beta = obs.dynamics.observer_terms_batch(qf, qdf)
+    beta += net
+    r_prime = np.zeros((N, n))
+    if N > 1:
+        h = np.diff(t)
+        if uniform_steps(h):
+            drive = np.zeros((N, n))
+            e, g = foh_coefficients(float(h[0]), obs.K_r)
+            drive[1:] = ((1.0 - e) * (np.diff(p, axis=0) / h[0] - beta[:-1])
+                         - g * np.diff(beta, axis=0))
+            for j in range(n):
+                r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
+        else:
+            for k in range(1, N):
+                e, g = foh_coefficients(h[k - 1], obs.K_r)
+                r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
+                              - g * (beta[k] - beta[k - 1]))
+    r = r_prime * obs.K
+    col, con, widen, rest_w = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command)
+    force = None
+    link = contact_link_index(con)
+    if obs.force_estimator is not None:
+        force = np.zeros((N, 3))
+        for k in np.flatnonzero(link):
+            force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
+    return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
+                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w)
