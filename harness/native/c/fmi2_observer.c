@@ -545,6 +545,35 @@ static int settable(inst_t *o, const fmi2ValueReference vr[], size_t nvr, uint8_
     return refused_fixed || refused;
 }
 
+/* Set the settable values among vr (Reals from `reals` or Booleans from `bools`), in chunks of
+ * the `ok` buffer; refused ones are logged by settable(). A parameter change marks the settings
+ * dirty (the acknowledge input is read per step and does not). */
+static fmi2Status set_values(inst_t *o, const fmi2ValueReference vr[], size_t nvr, const fmi2Real *reals,
+                             const fmi2Boolean *bools)
+{
+    uint8_t ok[NV > 0 ? 4 * NV : 1];
+    int refused = 0;
+    for (size_t i0 = 0; i0 < nvr; i0 += sizeof ok) {
+        const size_t m = nvr - i0 < sizeof ok ? nvr - i0 : sizeof ok;
+        refused |= settable(o, vr + i0, m, ok);
+        for (size_t k = 0; k < m; k++) {
+            const fmi2ValueReference v = vr[i0 + k];
+            if (!ok[k])
+                continue;
+            if (reals) {
+                o->s.reals[v] = reals[i0 + k];
+                if (v >= VR_K_R)
+                    o->s.dirty = 1;
+            } else {
+                o->s.bools[v] = bools[i0 + k] != fmi2False;
+                if (v != VR_ACKNOWLEDGE)
+                    o->s.dirty = 1;
+            }
+        }
+    }
+    return refused ? fmi2Error : fmi2OK;
+}
+
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
     INST(c);
@@ -560,24 +589,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     }
     if (check_vrs(o, vr, nvr, 'r', "fmi2SetReal"))
         return fmi2Error;
-    uint8_t ok[NV > 0 ? 4 * NV : 1];
-    if (nvr > sizeof ok) {
-        for (size_t i = 0; i < nvr; i += sizeof ok) {
-            const size_t m = nvr - i < sizeof ok ? nvr - i : sizeof ok;
-            if (fmi2SetReal(c, vr + i, m, value + i) != fmi2OK)
-                return fmi2Error;
-        }
-        return fmi2OK;
-    }
-    const int refused = settable(o, vr, nvr, ok);
-    for (size_t i = 0; i < nvr; i++) {
-        if (!ok[i])
-            continue;
-        o->s.reals[vr[i]] = value[i];
-        if (vr[i] >= VR_K_R)
-            o->s.dirty = 1;
-    }
-    return refused ? fmi2Error : fmi2OK;
+    return set_values(o, vr, nvr, value, NULL);
 }
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
@@ -598,24 +610,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     INST(c);
     if (check_vrs(o, vr, nvr, 'b', "fmi2SetBoolean"))
         return fmi2Error;
-    uint8_t ok[NV > 0 ? 4 * NV : 1];
-    if (nvr > sizeof ok) {
-        for (size_t i = 0; i < nvr; i += sizeof ok) {
-            const size_t m = nvr - i < sizeof ok ? nvr - i : sizeof ok;
-            if (fmi2SetBoolean(c, vr + i, m, value + i) != fmi2OK)
-                return fmi2Error;
-        }
-        return fmi2OK;
-    }
-    const int refused = settable(o, vr, nvr, ok);
-    for (size_t i = 0; i < nvr; i++) {
-        if (!ok[i])
-            continue;
-        o->s.bools[vr[i]] = value[i] != fmi2False;
-        if (vr[i] != VR_ACKNOWLEDGE)         /* the acknowledge input is read per step */
-            o->s.dirty = 1;
-    }
-    return refused ? fmi2Error : fmi2OK;
+    return set_values(o, vr, nvr, NULL, value);
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
