@@ -11,7 +11,8 @@ from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim import ObserverSpec, run_cosim
 from cobot_observer.detection import collision_force as CF
 from cobot_observer.detection.collision_force import Run, plan, run_sweep
-from cobot_observer.detection.table3_report import trip_force, write_outputs
+from cobot_observer.detection.table3_cells import trip_force
+from cobot_observer.detection.table3_report import write_outputs
 from cobot_observer_core import load_model
 
 UR10E = Path(__file__).resolve().parents[2] / "shared" / "data" / "ur10e"
