@@ -11,8 +11,8 @@ from cobot_observer_core import effects as fx
 from .library import Context
 from .locate import regions, windows
 from .report import sentence
-from .selection import (Fit, Selection, Selector, Term, fit_candidate, magnitude_problem, solve, uncertainty,
-                        weighted_sse)
+from .profile import polish
+from .selection import Fit, Selection, Selector, Term, magnitude_problem, solve, uncertainty
 
 
 @dataclass
@@ -85,24 +85,6 @@ def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict]
         return None
     _, k, why = min(fails)
     return k, why
-
-
-def polish(terms: list[Term], e, w, rows, J) -> list[Term]:
-    """One coordinate pass: refit each term's nonlinear parameters with all the others in the model.
-
-    (During the selection a nonlinear term was fitted before the later ones existed.)
-    Kept only where the fit-data cost does not get worse and the result stays physical.
-    """
-    terms = list(terms)
-    for k, t in enumerate(terms):
-        if not t.cand.nl_names:
-            continue
-        others = terms[:k] + terms[k + 1:]
-        base = solve(terms, e, w, rows, J)
-        new = fit_candidate(t.cand, others, e, w, rows, J)
-        if new.physical() and weighted_sse(new, e, w, rows) <= weighted_sse(base, e, w, rows):
-            terms[k] = Term(t.cand, new.terms[-1].nl)
-    return terms
 
 
 def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, pred_wo, nominal) -> dict:

@@ -66,7 +66,10 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
         "drops an effect that fails them there. Two passing candidates are ambiguous when their held-out torques correlate with |r| >= {corr:g} "
         "and the better one carries no significant held-out information the other lacks (encompassing "
         "p >= {alpha:g}); a candidate with fewer parameters that the other reproduces on this data (e.g. "
-        "Coulomb within Stribeck) is preferred instead.")
+        "Coulomb within Stribeck) is preferred instead. Once an arm-wide effect with nonlinear parameters "
+        "(payload, delay) is in the model, the best {top} joint candidates of each step are scored with those "
+        "parameters refitted around them (variable projection) and (d) is applied to the candidate's own joint; "
+        "what the refit does to the other joints is checked by the final refit.")
 
 
 #: rule (d): a joint's held-out RMSE may rise by at most this fraction of its practical floor
@@ -135,7 +138,8 @@ def magnitude_problem(cand: Candidate, p: dict, unc: dict) -> str | None:
 
 
 def rule_text(opt: Options) -> str:
-    return RULE.format(harm=HARM_FRACTION, rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
+    from .profile import TOP
+    return RULE.format(top=TOP, harm=HARM_FRACTION, rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
                        corr=opt.ambiguity_corr, nf=opt.noise_floor)
 
 
@@ -354,6 +358,10 @@ class Selector:
         if len(J) < self.ctx.n:                 # fixed arm-wide torques enter as a known base
             terms = [t for t in terms if t.cand.joint is not None or not t.cand.lin_names]
         fit = fit_candidate(cand, terms, self.e, w, self.fit_rows, J, pred_cur)
+        return self.score(cand, fit, pred_cur, w, J)
+
+    def score(self, cand: Candidate, fit: Fit, pred_cur: np.ndarray, w: np.ndarray, J: np.ndarray) -> "Trial":
+        """A fit of the candidate (with the model, on joints J) scored on the held-out rows."""
         new = pred_cur.copy()
         new[:, J] = fit.pred[:, J]
         te = self.test_rows
@@ -387,9 +395,13 @@ class Selector:
         return HARM_FRACTION * float(self.floor[j])
 
     def worse_joints(self, tr: "Trial") -> list[int]:
-        """Joints whose held-out RMSE the candidate makes worse beyond the tolerance (rule (d))."""
-        return [j for j in range(self.ctx.n)
-                if tr.rmse_after[j] > tr.rmse_before[j] + self.harm_tolerance(j)]
+        """Joints whose held-out RMSE the candidate makes worse beyond the tolerance (rule (d)).
+
+        A profiled trial (:mod:`.profile`) also moves the arm-wide terms it was refitted with; what
+        that does to the other joints is the re-estimate of a term already accepted, judged with
+        every term in place by the final refit's check, so here only the candidate's joints count."""
+        joints = tr.cand.joints if hasattr(tr, "profiled_nl") else range(self.ctx.n)
+        return [int(j) for j in joints if tr.rmse_after[j] > tr.rmse_before[j] + self.harm_tolerance(j)]
 
     def interval_problem(self, tr: "Trial", w: np.ndarray) -> str | None:
         """Rule (e) on the trial's fit: None when its magnitude is resolved, else why not."""
@@ -398,6 +410,7 @@ class Selector:
         return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
 
     def run(self, progress=None, label: str = "diagnose") -> Selection:
+        from .profile import adopt, rerank          # profile builds on this module's fits
         opt, n = self.opt, self.ctx.n
         sel = Selection()
         model: list[Term] = []          # accepted + nuisance
@@ -420,6 +433,7 @@ class Selector:
                     cache[cand.key] = trials[-1]
                 if progress is not None:
                     progress.update()
+            trials = rerank(self, trials, model, pred, w)
             K = max(1, len(trials))
             ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
             rejected = []
@@ -454,9 +468,10 @@ class Selector:
                 sel.alternatives[best.cand.key] = list(getattr(best, "also", []))
                 log["accepted"] = best.cand.key
                 drop = {best.cand.key}
+            adopt(model, best)
             model.append(best.term)
             remaining = [c for c in remaining if c.key not in drop]
-            touched = set(range(n)) if best.cand.joint is None else {best.cand.joint}
+            touched = set(range(n)) if best.cand.joint is None or hasattr(best, "profiled_nl") else {best.cand.joint}
             cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & touched)}
             pred = best.fit.pred
             w = self.weights(pred)
