@@ -11,6 +11,7 @@ from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim import ObserverSpec, run_cosim
 from cobot_observer.detection import collision_force as CF
 from cobot_observer.detection.collision_force import Run, plan, run_sweep
+from cobot_observer.detection.collision_force_io import load_sweep
 from cobot_observer.detection.table3_cells import trip_force
 from cobot_observer.detection.table3_report import write_outputs
 from cobot_observer_core import load_model
@@ -145,7 +146,7 @@ def test_clean_threshold_is_the_smallest_without_false_alarm(quick):
 
 def test_from_csv_rebuilds_the_same_summary(quick, tmp_path):
     res, s, out = quick
-    back = CF.load_sweep(out / "forces.csv")
+    back = load_sweep(out / "forces.csv")
     assert back.clean["uncompensated"]["threshold"] == s["clean_threshold"]["uncompensated"]
     assert back.clean["compensated"]["verified"] is True        # the check runs come from summary.json
     s2 = write_outputs(tmp_path, back)

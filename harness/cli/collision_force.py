@@ -5,7 +5,8 @@ from __future__ import annotations
 def _cmd(a) -> int:
     from pathlib import Path
 
-    from ..detection.collision_force import load_sweep, run_sweep
+    from ..detection.collision_force import run_sweep
+    from ..detection.collision_force_io import load_sweep
     from ..detection.table3_report import write_outputs
     from ..errors import UserError
     from ..outputs import check_output_dir, staged_output

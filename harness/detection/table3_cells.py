@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .collision_force import KINDS, SWEEP_PARAMS, SweepResult, mean_table
+from .collision_force import KINDS, SWEEP_PARAMS, SweepResult
+from .collision_force_io import mean_table
 
 # The paper's Table 3 (average of 10 measurements, N): (direction, TCP speed) -> compensated at 7,
 # 20, 35 N.m and uncompensated at its "set separately" threshold of 16 N.m

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .collision_force import (BODY_REGIONS, CLEAN_CHECK_BELOW, FORCE_COLUMNS, KINDS, SWEEP_PARAMS,
-                              SWEEP_TRUTH, SweepResult, write_free)
+from .collision_force import BODY_REGIONS, CLEAN_CHECK_BELOW, KINDS, SWEEP_PARAMS, SWEEP_TRUTH, SweepResult
+from .collision_force_io import FORCE_COLUMNS, write_free
 from .table3_cells import PAPER_TABLE3, PAPER_THRESHOLDS, Cells, fmt_cell, trip_table
 from .table3_claims import claim_lines, claims, physics_notes
 
