@@ -11,7 +11,7 @@ from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim import ObserverSpec, run_cosim
 from cobot_observer.detection import collision_force as CF
 from cobot_observer.detection.collision_force import Run, plan, run_sweep
-from cobot_observer.detection.collision_force_io import load_sweep
+from cobot_observer.detection.collision_force_io import load_sweep, read_forces
 from cobot_observer.detection.table3_cells import trip_force
 from cobot_observer.detection.table3_report import write_outputs
 from cobot_observer_core import load_model
@@ -157,7 +157,7 @@ def test_from_csv_rebuilds_the_same_summary(quick, tmp_path):
         lines = f.read().splitlines()
     old = tmp_path / "old.csv"
     old.write_text("\n".join(",".join(x.split(",")[:-1]) for x in lines) + "\n")
-    assert {r["threshold_kind"] for r in CF.read_forces(old)} == {"fixed"}
+    assert {r["threshold_kind"] for r in read_forces(old)} == {"fixed"}
 
 
 def test_trip_force_head_start():
