@@ -35,6 +35,7 @@ class ModelParts:
     n: int
     friction: list = field(default_factory=list)      # per joint: [(FrictionEffect, values)]
     plant_only: list = field(default_factory=list)    # per joint: [(plant-only effect, values)]
+    signal_friction: list = field(default_factory=list)  # per joint: [(SignalFriction, values)] (tau, t)
     rotor_inertia: np.ndarray | None = None
     payload: tuple[float, list[float]] | None = None
     torque_offset: np.ndarray | None = None
@@ -46,6 +47,7 @@ class ModelParts:
         n = self.n
         self.friction = [[] for _ in range(n)]
         self.plant_only = [[] for _ in range(n)]
+        self.signal_friction = [[] for _ in range(n)]
         self.rotor_inertia, self.torque_offset = np.zeros(n), np.zeros(n)
         self.torque_scale, self.time_delay = np.ones(n), np.zeros(n)
 
@@ -61,6 +63,8 @@ class RegressorContext:
     tau_model_rate: np.ndarray | None = None   # d(tau_model)/dt
     band: float = fr.DEFAULT_ZERO_VELOCITY_BAND
     payload_regressor: Callable[[], np.ndarray] | None = None  # (N, n, 10)
+    tau_meas: np.ndarray | None = None         # measured joint torque (filtered; load_dependent_friction)
+    t: np.ndarray | None = None                # (N,) [s] since the recording's start (friction_drift)
 
 
 @dataclass(frozen=True)
@@ -311,7 +315,8 @@ register(FrictionEffect(
     "coulomb_friction", ("fc",), {"fc": NM}, "Coulomb friction fc*sgn(qd)",
     directional=True, law=_coulomb, default={"fc": 0.0},
     diagnosis=Diagnosis(
-        "linear_friction", nonnegative=("fc",), simpler_than=("stribeck_friction",), changes=("fc",),
+        "linear_friction", nonnegative=("fc",), simpler_than=("stribeck_friction", "friction_drift"),
+        changes=("fc",),
         finding=lambda p, d, fmt: (f"Coulomb friction missing, "
                                    f"{fmt(d.get('change_fc', p.get('fc', NAN)), 'N·m')}"),
         parameters=lambda p, unc, fmt, pm: (pm("fc") if "fc" in p
@@ -543,6 +548,41 @@ register(Measurement(
         finding=lambda p, d, fmt: f"torque measurement lags the motion by {fmt(p['delay'] * 1e3, 'ms')}",
         parameters=lambda p, unc, fmt, pm: (f"delay = {fmt(p['delay'] * 1e3)} ± "
                                             f"{fmt(unc.get('delay', NAN) * 1e3)} ms"))))
+
+
+# ---------------------------------------------------------------------------
+# Friction of (qd, tau, t): the joint's transmitted torque, the time since the recording's start
+# (signal_friction.py: the laws; the observer's numpy step evaluates them, the kernel does not)
+# ---------------------------------------------------------------------------
+from .signal_friction import FrictionDrift, LoadDependentFriction  # noqa: E402  (needs the classes above)
+
+register(LoadDependentFriction(
+    "load_dependent_friction", ("mu",), {"mu": "1"},
+    "friction growing with the transmitted torque, mu*|tau_j|*sgn(qd) (tau_j: the joint's measured "
+    "torque; gearbox/harmonic-drive losses)", compiled=False, default={"mu": 0.0},
+    diagnosis=Diagnosis(
+        "load_friction", nonnegative=("mu",), changes=("mu",),
+        motions=(Motion(25, "move {j} at the same speeds under different gravity loads (other poses of the "
+                            "arm), so that its torque varies independently of its speed and of the model torque",
+                        ("torque_scale", "viscous_friction", "coulomb_friction", "rotor_inertia")),),
+        finding=lambda p, d, fmt: (f"load-dependent (gearbox) friction, mu = {p['mu']:.3g}: friction grows "
+                                   f"by {100 * p['mu']:.3g} % of the torque the joint transmits"),
+        parameters=lambda p, unc, fmt, pm: pm("mu"))))
+register(FrictionDrift(
+    "friction_drift", ("fc_start", "fc_end", "time_constant"),
+    {"fc_start": NM, "fc_end": NM, "time_constant": "s"},
+    "Coulomb level relaxing with time, [fc_end + (fc_start - fc_end) exp(-t/time_constant)]*sgn(qd), "
+    "t since the recording's start (joints warming up)", nonlinear=("time_constant",), compiled=False,
+    default={"fc_start": 0.0, "fc_end": 0.0},
+    diagnosis=Diagnosis(
+        "drift", nonnegative=("fc_start", "fc_end"), varies_with="t",
+        motions=(Motion(15, "record longer, or repeat the same trajectory later (minutes apart): a drifting "
+                            "level changes between repeats, a constant one does not",
+                        ("coulomb_friction", "torque_offset", "stribeck_friction")),),
+        finding=lambda p, d, fmt: (f"friction drifting in time, Coulomb level {fmt(p['fc_start'], 'N·m')} "
+                                   f"at the start → {fmt(p['fc_end'], 'N·m')}, time constant "
+                                   f"{fmt(p['time_constant'], 's')}"),
+        parameters=lambda p, unc, fmt, pm: f"{pm('fc_start')}, {pm('fc_end')}, {pm('time_constant')}")))
 
 
 def get(name: str, where: str = "parameter file") -> Effect:

@@ -157,6 +157,9 @@ class ArmModel:
     #: per joint, the plant-only friction effects (``Effect.plant_only``, e.g. ``lugre_friction``):
     #: the plant simulates them, the observer does not compensate them (friction_torque excludes them)
     plant_only_friction: list[list[tuple[fx.Effect, dict]]] = field(default_factory=list)
+    #: per joint, the friction effects of (qd, tau, t) (signal_friction.py: load_dependent_friction,
+    #: friction_drift): observer (numpy step) and plant add them to friction_torque's basis laws
+    signal_friction: list[list[tuple[fx.Effect, dict]]] = field(default_factory=list)
 
     @property
     def n(self) -> int:
@@ -166,6 +169,26 @@ class ArmModel:
         """Sum of all friction effects, tau_f(q, qd), shape like q ((n,) or (N, n))."""
         band = self.settings.zero_velocity_band if band is None else band
         return self.compiled()(q, qd, band)
+
+    def has_signal_friction(self) -> bool:
+        return any(self.signal_friction)
+
+    def signal_friction_torque(self, t, qd, tau, band: float | None = None) -> np.ndarray:
+        """Sum of the friction effects of the joint torque and of time, shape like qd ((n,) or (N, n)).
+
+        ``t`` [s]: time since the recording's start (scalar, or (N,) with (N, n) signals);
+        ``tau``: the joint torque the gearbox transmits (the measured one, corrected for
+        torque_offset/torque_scale; the plant's drive torque).
+        """
+        qd = np.asarray(qd, dtype=float)
+        band = self.settings.zero_velocity_band if band is None else band
+        tau = np.broadcast_to(np.asarray(tau, dtype=float), qd.shape)
+        t = np.asarray(t, dtype=float)
+        out = np.zeros(qd.shape)
+        for j, terms in enumerate(self.signal_friction):
+            for spec, values in terms:
+                out[..., j] += spec.torque(qd[..., j], values, tau=tau[..., j], t=t, band=band)
+        return out
 
     def compiled(self) -> CompiledFriction:
         """All friction effects in basis form (built once)."""
@@ -198,7 +221,12 @@ class ArmModel:
         Q = np.tile(qs[:, None], (1, self.n))
         up = self.friction_torque(Q, np.full_like(Q, band), band)
         dn = self.friction_torque(Q, np.full_like(Q, -band), band)
-        return np.maximum(np.abs(up), np.abs(dn)).max(axis=0)
+        level = np.maximum(np.abs(up), np.abs(dn)).max(axis=0)
+        for j, terms in enumerate(self.signal_friction):   # a drifting Coulomb level: its largest value
+            for spec, values in terms:                     # (load-dependent friction: no a-priori bound)
+                if "fc_start" in values:
+                    level[j] += max(abs(values["fc_start"]), abs(values["fc_end"]))
+        return level
 
     def has_plant_only_effects(self) -> bool:
         return any(self.plant_only_friction)
@@ -283,7 +311,8 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         velocity_limit=np.array([u.velocity if u else np.inf for u in lim]),
         effort_limit=np.array([u.effort if u else np.inf for u in lim]),
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
-        settings=settings, sources=sources, plant_only_friction=plant_only)
+        settings=settings, sources=sources, plant_only_friction=plant_only,
+        signal_friction=parts.signal_friction)
     settings.standstill_margin = (arm.static_friction_level() if obs["standstill_margin"] == "auto"
                                   else np.array(per_joint(obs["standstill_margin"], names,
                                                           "standstill_margin")))

@@ -24,7 +24,9 @@ linear between samples (first-order hold):
 
 Signal chain per sample (the same functions serve the FMU and the offline path):
   1. measurement correction: tau <- (tau - offset)/scale; q, qd delayed by time_delay
-  2. friction estimate tau_f_hat on raw (default) or prefiltered q, qd
+  2. friction estimate tau_f_hat on raw (default) or prefiltered q, qd (the effects of the joint
+     torque and of time, signal_friction.py, on the corrected tau of step 1, raw or prefiltered
+     alike, and on t - the first sample's time)
   3. prefilter Q(s) = 1/(tau s + 1) on q, qd and tau - tau_f_hat (eq. 19)
   4. p and C^T qd - G from the model on the filtered q, qd
   5. the update above; r = K r'; flags |r_i| > threshold_i + standstill widening
@@ -100,6 +102,8 @@ class MomentumObserver:
         self.force_estimator = (ForceEstimator(self.dynamics, s.tcp_frame) if s.force_estimate else None)
         self._measurement = model.has_measurement_effects()
         self.compensate = s.friction_compensation
+        self._signal = model.has_signal_friction()   # friction of (qd, tau, t): numpy step only
+        self.t_origin: float | None = None           # first sample's time: friction_drift's t = 0
         self.friction_on_raw = s.friction_velocity == "raw"
         self.filter = LowPass(s.filter_tau, 3 * self.n)
         self._delay = DelayLine(np.tile(model.time_delay, 2)) if np.any(model.time_delay) else None
@@ -110,8 +114,12 @@ class MomentumObserver:
     def set_filter_tau(self, tau: float) -> None:
         self.filter = LowPass(tau, 3 * self.n)
 
-    def reset(self) -> None:
+    def reset(self, keep_origin: bool = False) -> None:
+        """Fresh state; ``keep_origin``: the restart after a backwards time jump, still the same
+        recording (friction_drift's time keeps counting from its first sample)."""
         n = self.n
+        if not keep_origin:
+            self.t_origin = None
         self.filter.reset()
         if self._delay is not None:
             self._delay.reset()
@@ -136,10 +144,15 @@ class MomentumObserver:
         self._e = self._g = None
 
     # -- stage functions, shared with the offline path --------------------------
-    def _friction(self, q, qd):
+    def _friction(self, q, qd, t_rel=None, tau=None):
+        """tau_f_hat; ``t_rel`` [s] since the first sample and ``tau`` (corrected) feed the friction
+        effects of time and of the joint torque (ArmModel.signal_friction_torque)."""
         if not self.compensate:
             return np.zeros(np.shape(q))
-        return self.friction(q, qd, self.band)
+        tf = self.friction(q, qd, self.band)
+        if self._signal:
+            tf = tf + self.model.signal_friction_torque(t_rel, qd, tau, self.band)
+        return tf
 
     def _correct_torque(self, tau):
         m = self.model
@@ -156,7 +169,7 @@ class MomentumObserver:
         observer restarts at the next sample that is later than the faulty one."""
         if self._restart_after is not None:
             if t > self._restart_after:
-                self.reset()
+                self.reset(keep_origin=True)
                 return ""
             why = f"time {t} s is not after the previous sample's {self._restart_after} s"
             self._restart_after = t
@@ -198,6 +211,9 @@ class MomentumObserver:
         self._last_inputs = inputs
         q_raw = q
         tau_c = self._correct_torque(tau) if self._measurement else tau
+        if self.t_origin is None:
+            self.t_origin = t
+        t_rel = t - self.t_origin
         if self._delay is not None:
             qqd = self._delay(t, np.concatenate([q, qd]))  # align motion with lagging torque
             q, qd = qqd[:n], qqd[n:]
@@ -205,7 +221,7 @@ class MomentumObserver:
         u = self._u
         u[:n], u[n:2 * n] = q, qd
         if self.friction_on_raw:
-            self.tau_f = self._friction(q, qd)
+            self.tau_f = self._friction(q, qd, t_rel, tau_c)
             u[2 * n:] = tau_c - self.tau_f
             y = self.filter(u, h)
             qf, qdf, net = y[:n], y[n:2 * n], y[2 * n:]
@@ -213,7 +229,7 @@ class MomentumObserver:
             u[2 * n:] = tau_c
             y = self.filter(u, h)
             qf, qdf = y[:n], y[n:2 * n]
-            self.tau_f = self._friction(qf, qdf)
+            self.tau_f = self._friction(qf, qdf, t_rel, y[2 * n:])
             net = y[2 * n:] - self.tau_f
         p, b = self.dynamics.observer_terms(qf, qdf)
         beta = net + b
@@ -278,7 +294,7 @@ class MomentumObserver:
                 "contact": self.contact.tolist(), "flags": self.flag_state.get_state(),
                 "fault": self.fault, "fault_reason": self.fault_reason,
                 "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
-                "restart_after": self._restart_after,
+                "restart_after": self._restart_after, "t_origin": self.t_origin,
                 "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h}
 
     def set_state(self, s: dict) -> None:
@@ -312,3 +328,4 @@ class MomentumObserver:
         self.fault, self.fault_reason = bool(s["fault"]), s["fault_reason"]
         self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"])
         self._restart_after = s["restart_after"]
+        self.t_origin = s.get("t_origin")

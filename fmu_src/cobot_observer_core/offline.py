@@ -93,10 +93,10 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     check_inputs(t, q, qd, tau, n, time_faults=True)
     command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
     if np.all(np.diff(t) > 0):               # the common case: one stretch, nothing to split
-        return _run_segment(model, t, q, qd, tau, filter_tau, command)
+        return _run_segment(model, t, q, qd, tau, filter_tau, command, t[0])
     segs, faults, _repeats = time_segments(t, np.hstack([q, qd, tau]))
     parts = [_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
-                          None if command is None else (command[0][ix], command[1][ix])) for ix in segs]
+                          None if command is None else (command[0][ix], command[1][ix]), t[0]) for ix in segs]
     N = len(t)
     first = parts[0]
     out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
@@ -122,8 +122,9 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     return ObserverResult(t, **out)
 
 
-def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command) -> ObserverResult:
-    """One stretch of strictly increasing time from a fresh observer."""
+def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float) -> ObserverResult:
+    """One stretch of strictly increasing time from a fresh observer (``t_origin``: the recording's
+    first time, friction_drift's t = 0, as the streaming observer keeps it across a restart)."""
     obs = MomentumObserver(model)
     if filter_tau is not None:
         obs.set_filter_tau(filter_tau)
@@ -134,13 +135,13 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command) -> Observe
         q, qd = delay_offline(t, q, model.time_delay), delay_offline(t, qd, model.time_delay)
     ftau = obs.filter.tau
     if obs.friction_on_raw:
-        tau_f = obs._friction(q, qd)
+        tau_f = obs._friction(q, qd, t - t_origin, tau_c)
         y = lowpass_offline(t, np.hstack([q, qd, tau_c - tau_f]), ftau)
         qf, qdf, net = y[:, :n], y[:, n:2 * n], y[:, 2 * n:]
     else:
         y = lowpass_offline(t, np.hstack([q, qd, tau_c]), ftau)
         qf, qdf = y[:, :n], y[:, n:2 * n]
-        tau_f = obs._friction(qf, qdf)
+        tau_f = obs._friction(qf, qdf, t - t_origin, y[:, 2 * n:])
         net = y[:, 2 * n:] - tau_f
     N = len(t)
     p, beta = obs.dynamics.observer_terms_batch(qf, qdf)

@@ -7,7 +7,9 @@ Friction is the sum of the file's basis laws (coulomb, viscous, Stribeck,
 eq. 17, ...: ``ArmModel.friction_torque``, blended across zero velocity) and
 its plant-only stick-slip laws (``lugre_friction``: ``ArmModel.plant_only_friction``,
 :mod:`.stick_slip`), which have a bristle state, really stick and never go
-through a zero-velocity band.
+through a zero-velocity band, and the laws of the drive torque and of time
+(``load_dependent_friction``, ``friction_drift``: ``ArmModel.signal_friction``, see
+:meth:`Plant._friction_law`).
 The controller is computed torque on the nominal rigid-body model
 (pinocchio, rotor inertia included, friction unknown to it):
 
@@ -181,7 +183,8 @@ class Plant:
         self.model = model
         n = self.n = model.n
         self.friction_on = friction
-        fric = (lambda q, qd: model.friction_torque(q, qd)) if friction and any(model.friction_terms) else None
+        self.tau_d, self.t = np.zeros(n), 0.0          # read by the friction law (set before the arm)
+        fric = self._friction_law() if friction else None
         stick = StickSlip(model.plant_only_friction) if friction and model.has_plant_only_effects() else None
         self.arm = DartArm(model.urdf_path, gravity=gravity,
                            rotor_inertia=model.rotor_inertia if rotor_inertia else np.zeros(n),
@@ -215,6 +218,23 @@ class Plant:
         self._measurement = model.has_measurement_effects()
         self._has_delay = bool(np.any(model.time_delay))
         self.reset_state()
+
+    def _friction_law(self):
+        """The arm's stateless friction callable (None: none): the basis laws of (q, qd) plus the
+        effects of the joint torque and of time (signal_friction.py). Those read the drive torque
+        ``tau_d`` the controller applies over the current control step (what the torque sensor
+        reports, before the measurement effects: the torque the gearbox transmits; it is held over
+        the step, so there is no algebraic loop with the friction) and the simulation time ``t``
+        (the recording's time: it starts at 0 with the plant)."""
+        m = self.model
+        basis, signal = any(m.friction_terms), m.has_signal_friction()
+        if not signal:
+            return (lambda q, qd: m.friction_torque(q, qd)) if basis else None
+
+        def law(q, qd):
+            tf = m.signal_friction_torque(self.t, qd, self.tau_d)
+            return tf + m.friction_torque(q, qd) if basis else tf
+        return law
 
     def reset_state(self, q0=None):
         n = self.n

@@ -50,15 +50,30 @@ class Context:
         self.s0, self.o0, self.d0 = model.torque_scale, model.torque_offset, model.time_delay
         dyn = model.dynamics
         self.Xf = []           # per segment: parallel-filtered physical torque at full rate
+        self._tau_joint = {}   # per segment: the joint torque the friction of tau sees (tau_joint)
         for s in ds.segments:
             tau = np.array([dyn.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(s.q, s.qd, s.qdd)])
             tau += model.friction_torque(s.q, s.qd)
+            if model.has_signal_friction():
+                tau += model.signal_friction_torque(s.t, s.qd, self.tau_joint(s))
             self.Xf.append(ds.filtered(s, tau))
         self.X = self._delayed(self.Xf, self.d0)       # rows of tau_phys(t - d0)
         self.tau_model = self.s0 * self.X + self.o0
         self.e = ds.tau - self.tau_model               # the residual to explain
         self.G = np.array([dyn.gravity(q) for q in ds.q])
         self._payload_Y = None
+
+    def tau_joint(self, s: Segment) -> np.ndarray:
+        """(Nf, n) the measured torque at full rate, parallel-filtered and corrected for the nominal
+        offset and scale: the torque the joints transmit, as load_dependent_friction sees it.
+
+        The measured torque is noisy and the regressor |tau| sgn(qd) takes it in (errors in
+        variables): filtered at the analysis cutoff, what remains is the in-band noise (about
+        sigma sqrt(2 cutoff / fs)), which biases |tau| only where tau crosses zero.
+        """
+        if id(s) not in self._tau_joint:
+            self._tau_joint[id(s)] = (self.ds.filtered(s, s.tau_raw) - self.o0) / self.s0
+        return self._tau_joint[id(s)]
 
     def _delayed(self, full, delay):
         if not np.any(delay):
@@ -157,12 +172,13 @@ class Friction(Candidate):
         j, band = self.joint, self.ctx.band
 
         def fun(s: Segment):
-            ctx = fx.RegressorContext(s.q, s.qd, s.qdd, band=band)
+            ctx = fx.RegressorContext(s.q, s.qd, s.qdd, band=band, tau_meas=self.ctx.tau_joint(s), t=s.t)
             return np.column_stack(list(spec.regressor(ctx, j, values).values()))
         return self.ctx.phys(fun, j)
 
     def existing(self) -> dict:
-        for spec, values in self.ctx.model.friction_terms[self.joint]:
+        m = self.ctx.model
+        for spec, values in m.friction_terms[self.joint] + m.signal_friction[self.joint]:
             if spec.name == self.effect:
                 return dict(values)
         return {}
@@ -385,3 +401,8 @@ def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: floa
         if eff in chosen and not fx.EFFECTS[eff].diagnosis.per_joint and group.applies(ctx):
             out.append(group(eff, None, ctx))
     return out
+
+
+from .library_friction import Drift, LoadFriction  # noqa: E402  (subclasses of Friction above)
+
+GROUPS.update({"load_friction": LoadFriction, "drift": Drift})

@@ -41,6 +41,7 @@ from ..recording import read_recording, refuse_implausible, warn
 
 MODELS = ("stribeck_fourier", "coulomb_viscous")
 FRICTION_EFFECTS = ("coulomb_friction", "viscous_friction", "stribeck_friction", "position_ripple",
+                    "load_dependent_friction", "friction_drift",
                     "stribeck_fourier")
 BURST_K = 6.0            # residual burst: |e| > BURST_K * MAD-sigma ...
 BURST_FLOOR = 0.1        # ... and > BURST_FLOOR * RMS(friction) of the joint
