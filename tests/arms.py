@@ -23,6 +23,10 @@ EVERY_EFFECT = [
     {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
     {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
     {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}},
+    # friction of the joint torque and of time: the observer's numpy step only (Effect.compiled False)
+    {"effect": "load_dependent_friction", "joint": "elbow_joint", "parameters": {"mu": 0.03}},
+    {"effect": "friction_drift", "joint": "wrist_1_joint",
+     "parameters": {"fc_start": 1.5, "fc_end": 0.5, "time_constant": 1.0}},
     # plant-only: load_model accepts it, the observer (and its compiled kernel) never evaluates it
     {"effect": "lugre_friction", "joint": "wrist_2_joint",
      "parameters": {"fc": 1.0, "fs": 1.4, "vs": 0.05, "sigma0": 7000.0, "sigma1": 50.0, "fv": 0.5}},

@@ -14,12 +14,14 @@ import pytest
 from cobot_observer import build as build_mod
 from cobot_observer.build import build_fmu, compile_kernel, model_files
 from cobot_observer_core import MomentumObserver, load_model, run_offline
+from cobot_observer_core import effects as fx
 from cobot_observer_core import kernel
 from cobot_observer_core.params import params_from_dict
 from arms import EVERY_EFFECT
 from test_fmu_lifecycle import DT, Instance, motion
 
-EFFECTS = [e for e in EVERY_EFFECT if e["effect"] != "time_delay"]   # the delay line runs in numpy
+# the delay line and the friction of the joint torque / of time run in numpy (Effect.compiled False)
+EFFECTS = [e for e in EVERY_EFFECT if fx.EFFECTS[e["effect"]].compiled]
 
 
 @pytest.fixture(scope="module")

@@ -573,7 +573,7 @@ register(FrictionDrift(
     {"fc_start": NM, "fc_end": NM, "time_constant": "s"},
     "Coulomb level relaxing with time, [fc_end + (fc_start - fc_end) exp(-t/time_constant)]*sgn(qd), "
     "t since the recording's start (joints warming up)", nonlinear=("time_constant",), compiled=False,
-    default={"fc_start": 0.0, "fc_end": 0.0},
+    default={"fc_start": 0.0, "fc_end": 0.0, "time_constant": 60.0},
     diagnosis=Diagnosis(
         "drift", nonnegative=("fc_start", "fc_end"), varies_with="t",
         motions=(Motion(15, "record longer, or repeat the same trajectory later (minutes apart): a drifting "

@@ -45,12 +45,16 @@ class SignalFriction(Effect):
 
 @dataclass(frozen=True)
 class LoadDependentFriction(SignalFriction):
-    """tau_f = mu |tau| sgn(qd), mu >= 0 dimensionless."""
+    """tau_f = mu |tau| sgn(qd), 0 <= mu < 1 dimensionless.
+
+    mu < 1: the friction stays below the torque the joint transmits (mu >= 1 would mean a drive
+    that cannot move its joint; a gearbox of efficiency eta has mu of about 1 - eta).
+    """
 
     def check_values(self, values: dict, where: str) -> None:
-        if values["mu"] < 0:
-            raise ModelError(f"{where}: effect '{self.name}' needs mu >= 0 (friction that grows with the "
-                             f"transmitted torque), got mu = {values['mu']}")
+        if not 0.0 <= values["mu"] < 1.0:
+            raise ModelError(f"{where}: effect '{self.name}' needs 0 <= mu < 1 (friction growing with the "
+                             f"transmitted torque, below it), got mu = {values['mu']}")
         super().check_values(values, where)
 
     def torque(self, qd, values, *, tau=None, t=None, band=fr.DEFAULT_ZERO_VELOCITY_BAND):

@@ -19,8 +19,19 @@ from cobot_observer_core import friction as fr
 from .library import Friction, LinearFriction
 
 
+#: largest load-dependent friction coefficient a diagnosis accepts as physical: a gearbox
+#: efficiency of at least 50 % (harmonic drives: typically 60-90 %). Why a bound at all: the
+#: regressor |tau_meas| sgn(qd) contains the residual itself (tau_meas = tau_model + e), so where
+#: the model torque is small mu -> 1 reproduces any residual of the sign of qd ("the joint's whole
+#: torque is friction"): a Coulomb level or an offset of a joint moving one way would be taken for it.
+MU_MAX = 0.5
+
+
 class LoadFriction(LinearFriction):
-    """load_dependent_friction: mu added to the nominal value (dissipative: mu >= 0)."""
+    """load_dependent_friction: mu added to the nominal value (physical: 0 <= mu <= MU_MAX)."""
+
+    def physical(self, p):
+        return super().physical(p) and p["mu"] <= MU_MAX
 
     def variable(self):
         j = self.joint
