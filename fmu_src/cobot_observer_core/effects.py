@@ -86,8 +86,9 @@ class Diagnosis:
     """How ``cobot-observer diagnose`` (harness/diagnosis/) treats an effect; the FMUs ignore it.
 
     group: the diagnosis library's candidate class (linear_friction, stribeck, rotor_inertia,
-        payload, offset, scale, delay); per_joint: one candidate per joint, else one for the arm;
-    varies_with: the state variable of its "residual vs ..." plot ("qd" or "q");
+        payload, offset, scale, delay; load_friction, drift: harness/diagnosis/library_friction.py);
+        per_joint: one candidate per joint, else one for the arm;
+    varies_with: the variable of its "residual vs ..." plot ("qd", "q" or "t");
     nonnegative: parameters that must be >= 0 for a fit to count as physical;
     simpler_than: effects of which it is a limiting case (preferred unless those are significantly better);
     changes: parameters reported as change_<p> against the nominal value (or the neutral default);
