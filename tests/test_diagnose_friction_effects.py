@@ -212,3 +212,24 @@ def test_plant_applies_the_registry_laws_and_the_observer_carrying_them_has_no_r
     assert np.abs(stream - r_true).max() < 1e-10
     # t counts from the recording's first sample: the same recording later on the clock, same residual
     np.testing.assert_allclose(run_offline(truth, t + 500.0, q, qd, tau).r, r_true, atol=1e-9)
+
+
+def test_drift_time_restarts_at_each_recordings_start(lab, tmp_path):
+    """Two recordings (the second one taken 300 s later on the clock): friction_drift's t starts at 0 in
+    each, in the diagnosis' regressor as in the observer."""
+    from cobot_observer.diagnosis.library import Context, build_library
+    from cobot_observer.diagnosis.signals import make_dataset
+    rec, _, _ = lab["record"]("clean_both", [LOAD, DRIFT], 12.0, CLEAN)
+    R = read_recording(rec, 6)
+    later = tmp_path / "later.csv"
+    write_csv(later, recording_columns(R.time + 300.0, R.q, R.qd, R.tau))
+    ds = make_dataset([read_recording(rec, 6), read_recording(later, 6)], [], 6, Options())
+    ctx = Context(ds, load_model(lab["urdf"], lab["nominal"]))
+    drift = next(c for c in build_library(ctx, ("friction_drift",), 0.05) if c.joint_name == "j3")
+    _, cols = drift.design(np.array([30.0]))
+    t0, t1 = (np.round(ds.t[ds.seg_id == i], 6) for i in (0, 1))
+    assert t0[0] == t1[0] < 1.0                                  # both counted from their own start
+    common, i0, i1 = np.intersect1d(t0, t1, return_indices=True)
+    a, b = cols[ds.seg_id == 0][i0, 2, :], cols[ds.seg_id == 1][i1, 2, :]
+    assert len(common) > 0.9 * len(t0) and np.abs(a).max() > 0.5
+    np.testing.assert_allclose(a, b, atol=1e-6)

@@ -563,8 +563,10 @@ register(LoadDependentFriction(
     "torque; gearbox/harmonic-drive losses)", compiled=False, default={"mu": 0.0},
     diagnosis=Diagnosis(
         "load_friction", nonnegative=("mu",), changes=("mu",),
-        motions=(Motion(25, "move {j} at the same speeds under different gravity loads (other poses of the "
-                            "arm), so that its torque varies independently of its speed and of the model torque",
+        motions=(Motion(25, "move {j} at the same speeds under different gravity loads, both raising and "
+                            "lowering them (torque and velocity of opposite signs): load-dependent friction "
+                            "grows with |torque| whatever its sign, a gain error follows the signed torque, "
+                            "viscous friction the speed only",
                         ("torque_scale", "viscous_friction", "coulomb_friction", "rotor_inertia")),),
         finding=lambda p, d, fmt: (f"load-dependent (gearbox) friction, mu = {p['mu']:.3g}: friction grows "
                                    f"by {100 * p['mu']:.3g} % of the torque the joint transmits"),
