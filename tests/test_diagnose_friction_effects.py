@@ -33,6 +33,7 @@ LOAD = {"effect": "load_dependent_friction", "joint": "j2", "parameters": {"mu":
 DRIFT = {"effect": "friction_drift", "joint": "j3",
          "parameters": {"fc_start": 2.0, "fc_end": 0.5, "time_constant": 30.0}}
 DRIFT_T = 120.0            # [s] four time constants
+NEW = ("load_dependent_friction", "friction_drift")
 
 
 @pytest.fixture(scope="module")
@@ -109,6 +110,12 @@ def test_concealed_load_dependent_friction_is_named_fitted_and_modelled(lab):
     assert abs(mu - true) <= 0.03 * true
     assert "load-dependent" in first["explanation"]
     assert r["rmse_before"]["j2"] > 1.0                       # the issue's ~1.2 N·m residual
+    # without the new candidates the vocabulary names look-alikes (Coulomb + viscous) and leaves much more
+    from cobot_observer.diagnosis.library import VOCABULARY
+    old = _diagnose(lab, rec, "load_old", effects=tuple(e for e in VOCABULARY if e not in NEW))
+    print(f"  without the new candidates: {[f['key'] for f in old['findings']]}, held-out RMSE j2 "
+          f"{old['rmse_after']['j2']:.3g} N·m")
+    assert old["rmse_after"]["j2"] > 3 * r["rmse_after"]["j2"]
 
 
 def test_concealed_friction_drift_is_named_and_extrapolated_on_later_held_out_time(lab):
