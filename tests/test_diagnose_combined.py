@@ -23,6 +23,11 @@ COMBOS = {
         ("torque_offset", "j3", {"offset": 0.4}, {"offset": 0.4}),
         ("position_ripple", "j4", {"b1": 0.0, "b2": 0.0, "b3": 1.0, "b4": 0.0}, {"b3": 1.0}),
         ("stribeck_friction", "j1", {"fs_minus_fc": 1.0, "vs": 0.1}, {"fs_minus_fc": 1.0})],
+    "load_drift_offset": [
+        ("load_dependent_friction", "j2", {"mu": 0.05}, {"mu": 0.05}),
+        ("friction_drift", "j3", {"fc_start": 2.0, "fc_end": 0.5, "time_constant": 15.0},
+         {"fc_start": 2.0, "fc_end": 0.5, "time_constant": 15.0}),
+        ("torque_offset", "j5", {"offset": 0.5}, {"offset": 0.5})],
 }
 
 
