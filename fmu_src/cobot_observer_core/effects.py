@@ -427,6 +427,46 @@ register(StickSlipFriction(
 
 
 # ---------------------------------------------------------------------------
+# Motor/gear cogging: a position-periodic torque at many periods per joint turn; the plant's truth only
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CoggingTorque(Effect):
+    """Cogging torque of a motor and gear, tau = amplitude * sin(periods * q + phase) [N*m].
+
+    Permanent-magnet motors pull towards their detent positions, and the gear's tooth
+    meshing repeats once per tooth: seen at the joint, a conservative torque with
+    ``periods`` (magnet poles x gear ratio / a common factor, tooth count, ...) periods
+    per joint turn. It does no work over a closed path (mean power ~ 0): it is not
+    friction, and no effect of the observer's vocabulary has 10+ periods per turn.
+
+    ``plant_only``: the plant adds it to the joint's torque losses (with the friction
+    switch); ``load_model`` keeps it in ``ArmModel.plant_only_friction``; the observer,
+    identification and diagnosis never model it (diagnosis reports it as unexplained).
+    """
+
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        parts.plant_only[idx[0]].append((self, values))
+        parts.notes.append(f"{self.name} is plant-only (not in the observer's model)")
+
+    @staticmethod
+    def position_torque(q, values):
+        """tau [N*m] at joint angle q [rad] (the sign convention of tau_f: it opposes the drive)."""
+        return values["amplitude"] * np.sin(values["periods"] * np.asarray(q, float) + values["phase"])
+
+    def regressor(self, ctx: RegressorContext, j: int, values):
+        raise ModelError(f"effect '{self.name}' is plant-only (cogging at many periods per turn): "
+                         "identification and diagnosis cannot fit it")
+
+
+register(CoggingTorque(
+    "cogging_torque", ("amplitude", "periods", "phase"), {"amplitude": NM, "periods": "1", "phase": "rad"},
+    "motor/gear cogging amplitude*sin(periods*q + phase), periods per joint turn; plant-only",
+    nonlinear=("periods", "phase"), plant_only=True,
+    bounds={"amplitude": (0.0, 1e4), "periods": (1.0, 1e4)},
+    default={"amplitude": 0.0, "periods": 50.0, "phase": 0.0}))
+
+
+# ---------------------------------------------------------------------------
 # Other effects
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True)

@@ -209,7 +209,7 @@ class ArmModel:
                         for spec, _ in terms})
         if names:
             raise ModelError(f"{what}: the parameter file has plant-only effect(s) ({', '.join(names)}): "
-                             "a stateful stick-slip law the observer's friction basis cannot express; use "
+                             "a law the observer's model cannot express (a stick-slip state, cogging); use "
                              "the observer's parameter file here (the plant-only file is the plant's truth)")
 
     def has_measurement_effects(self) -> bool:

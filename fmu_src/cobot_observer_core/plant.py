@@ -7,7 +7,8 @@ Friction is the sum of the file's basis laws (coulomb, viscous, Stribeck,
 eq. 17, ...: ``ArmModel.friction_torque``, blended across zero velocity) and
 its plant-only stick-slip laws (``lugre_friction``: ``ArmModel.plant_only_friction``,
 :mod:`.stick_slip`), which have a bristle state, really stick and never go
-through a zero-velocity band.
+through a zero-velocity band; plant-only cogging (``cogging_torque``) is added to
+the friction torque.
 The controller is computed torque on the nominal rigid-body model
 (pinocchio, rotor inertia included, friction unknown to it):
 
@@ -25,6 +26,7 @@ import numpy as np
 
 from .dart_arm import DartArm
 from .model import ArmModel
+from .effects import CoggingTorque, StickSlipFriction
 from .stick_slip import StickSlip
 
 # trajectory kinds
@@ -181,8 +183,18 @@ class Plant:
         self.model = model
         n = self.n = model.n
         self.friction_on = friction
-        fric = (lambda q, qd: model.friction_torque(q, qd)) if friction and any(model.friction_terms) else None
-        stick = StickSlip(model.plant_only_friction) if friction and model.has_plant_only_effects() else None
+        stick_terms = [[(spec, v) for spec, v in ts if isinstance(spec, StickSlipFriction)]
+                       for ts in model.plant_only_friction] or [[] for _ in range(n)]
+        cogging = [(j, spec, v) for j, ts in enumerate(model.plant_only_friction)
+                   for spec, v in ts if isinstance(spec, CoggingTorque)] if friction else []
+        fric = None
+        if friction and (any(model.friction_terms) or cogging):
+            def fric(q, qd):
+                tau = np.array(model.friction_torque(q, qd), dtype=float)
+                for j, spec, v in cogging:          # plant-only position-periodic torque (cogging)
+                    tau[..., j] = tau[..., j] + spec.position_torque(q[..., j], v)
+                return tau
+        stick = StickSlip(stick_terms) if friction and any(stick_terms) else None
         self.arm = DartArm(model.urdf_path, gravity=gravity,
                            rotor_inertia=model.rotor_inertia if rotor_inertia else np.zeros(n),
                            friction=fric, internal_dt=internal_dt, joint_names=model.joint_names,

@@ -25,6 +25,7 @@ from .library import Context, build_library
 from .locate import bursts, locate
 from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
+from .unexplained import rule_text as unexplained_rule, unexplained
 from ..outputs import staged_output, write_json
 from ..progress import bar
 from ..recording import read_recording, refuse_implausible, warn
@@ -60,6 +61,12 @@ def friction_level(ctx: Context, fit) -> np.ndarray:
         if fx.EFFECTS[t.cand.effect].kind == "friction":
             tau_f = tau_f + c
     return np.percentile(np.abs(tau_f[ds.valid]), 99, axis=0)
+
+
+def selector_lag(ds, opt: Options) -> int:
+    """The HAC minimum bandwidth in rows (as the selection uses it)."""
+    dt = np.median(np.diff(ds.t[ds.seg_id == ds.seg_id[0]]))
+    return max(1, round(opt.hac_min_window / dt))
 
 
 def model_rmse(urdf, params, ds, rows) -> np.ndarray:
@@ -132,6 +139,10 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         "collision_like_events": [dict(ev, joints=[names[j] for j in ev["joints"]],
                                        peak={names[j]: v for j, v in ev["peak"].items()}) for ev in events],
         "steps": sel.steps,
+        # what the diagnosed model still misses on the held-out data (see unexplained.py)
+        "unexplained": unexplained(ds, names, ctx.e, final.fit.pred, selector_lag(ds, opt), ctx.G,
+                                   final.rmse_before),
+        "unexplained_rule": unexplained_rule(),
     }
     if command:
         result["command"] = command

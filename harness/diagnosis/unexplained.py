@@ -1,0 +1,274 @@
+"""What the diagnosed model still misses: ``diagnosis.json`` -> ``unexplained``.
+
+Per joint, on the held-out rows, the residual r = e - (fitted effects) is
+
+* sized: ``rmse`` [N·m] and ``fraction`` = rmse_after² / rmse_before² (the share of the
+  nominal residual power the diagnosis left unexplained, clipped to 0..1);
+* compared with the noise floor the tool estimates (``Dataset.noise``, the in-band torque
+  noise): ``above_noise`` when rmse >= :data:`ABOVE_NOISE` x that noise, i.e. the residual
+  power is at least 9 x the noise power (a residual at the noise level has ratio ~1; on
+  the noise-only plant recordings of the tests it is 1.0-1.1);
+* located (``where``: the state regions and time windows of :func:`.locate.regions` /
+  :func:`.locate.windows` on the held-out residual);
+* described (``structure``): the patterns the tool can state, each with its measure and a
+  significance test, listed only if it passes (p x K < alpha, K = the number of patterns
+  tried on that joint, Bonferroni) and explains at least :data:`MIN_SHARE` of the joint's
+  residual power (or of the variance of its power, for the envelope patterns):
+
+  - ``periodic``: r = a sin(m q_k) + b cos(m q_k) + c, scanned over m = 1..:data:`MAX_PERIODS`
+    periods per turn of every moving joint k (a harmonic regression periodogram; the columns
+    pass the same parallel filter as the torque). Test: HAC Wald test of (a, b) = 0 (Newey-West
+    sandwich, bandwidth >= 1 s, F(2, T/L - 1)); the strongest m per joint angle is reported.
+  - ``grows_with`` |tau|, |qd| or |qdd| of that joint: r² = c0 + c1 |x| with c1 > 0 (one-sided
+    HAC t test); measure: RMS of r where |x| is in its top fifth / RMS where it is in its
+    lower half.
+  - ``trend``: r = c0 + c1 t per recording (HAC t test of c1); measure: the change of the
+    residual's mean over the held-out time [N·m].
+  - ``at_reversals``: r² = c0 + c1 [|qd| < 10 % of its 95th percentile] with c1 > 0; measure:
+    lift = (share of residual energy there) / (share of time there).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+from .locate import regions, windows
+from .stats import bandwidth, long_run_cov
+
+#: "well above the noise floor": held-out RMSE >= this x the in-band noise (power >= 9 x)
+ABOVE_NOISE = 3.0
+#: periods per joint turn scanned by the periodogram
+MAX_PERIODS = 100
+#: a pattern must account for at least this share of the residual power to be listed
+MIN_SHARE = 0.05
+#: significance level of the structure tests (Bonferroni over the patterns tried per joint)
+ALPHA = 0.01
+#: a joint whose held-out angle range is below this [rad] is not scanned as a periodic variable
+MIN_RANGE = 0.2
+
+
+def _hac_wald(X: np.ndarray, y: np.ndarray, test: list[int], min_lag: int) -> tuple[np.ndarray, float, float]:
+    """OLS y = X b with a Newey-West covariance; Wald F test of b[test] = 0.
+
+    Returns (b, R² of the fit, p value with F(len(test), T/L - 1)).
+    """
+    T = len(y)
+    b, *_ = np.linalg.lstsq(X, y, rcond=None)
+    res = y - X @ b
+    yc = y - y.mean()
+    den = float(yc @ yc)
+    r2 = 1.0 - float(res @ res) / den if den > 0 else 0.0
+    s = X * res[:, None]
+    L = bandwidth(s, min_lag)
+    S = long_run_cov(s, L)
+    Binv = np.linalg.pinv(X.T @ X)
+    V = Binv @ S @ Binv
+    sub = V[np.ix_(test, test)]
+    bt = b[test]
+    try:
+        W = float(bt @ np.linalg.solve(sub, bt))
+    except np.linalg.LinAlgError:
+        return b, r2, 1.0
+    df = max(1, T // max(L, 1) - 1)
+    return b, r2, float(stats.f.sf(W / len(test), len(test), df))
+
+
+def _one_sided(X: np.ndarray, y: np.ndarray, min_lag: int) -> tuple[np.ndarray, float, float]:
+    """OLS y = X b; one-sided HAC t test of b[1] > 0. Returns (b, R², p)."""
+    b, r2, p2 = _hac_wald(X, y, [1], min_lag)
+    # the F(1, df) p value is two-sided; halve it in the direction of the alternative
+    return b, r2, (p2 / 2 if b[1] > 0 else 1.0 - p2 / 2)
+
+
+def harmonic_columns(ds, k: int, max_periods: int = MAX_PERIODS) -> np.ndarray:
+    """Parallel-filtered sin(m q_k), cos(m q_k), m = 1..max_periods: (N, 2 * max_periods)."""
+    m = np.arange(1, max_periods + 1)
+
+    def fun(s):
+        a = s.q[:, k][:, None] * m[None, :]
+        return np.concatenate([np.sin(a), np.cos(a)], axis=1)
+    return ds.columns(fun)
+
+
+def periodic_patterns(names: list[str], y: np.ndarray, rows: np.ndarray, min_lag: int, cols: dict) -> list[dict]:
+    """Per moving joint angle k: the periods per turn m whose harmonic pair explains most of the
+    residual y (the periodogram peak, by R² of r = a sin + b cos + c), with its HAC Wald test."""
+    out = []
+    y = y[rows]
+    yc = y - y.mean()
+    den = float(yc @ yc)
+    if den <= 0:
+        return out
+    for k, H in cols.items():
+        M = H.shape[1] // 2
+        Hc = H[rows] - H[rows].mean(axis=0)
+        S, C = Hc[:, :M], Hc[:, M:]
+        # R² of each centred two-column regression, all m at once (2x2 normal equations)
+        ss, cc, sc = np.sum(S * S, 0), np.sum(C * C, 0), np.sum(S * C, 0)
+        sy, cy = S.T @ yc, C.T @ yc
+        det = np.maximum(ss * cc - sc * sc, 1e-300)
+        a = (cc * sy - sc * cy) / det
+        b = (ss * cy - sc * sy) / det
+        r2 = (a * sy + b * cy) / den
+        i = int(np.argmax(r2))
+        X = np.column_stack([H[rows, i], H[rows, M + i], np.ones(len(y))])
+        coef, share, p = _hac_wald(X, y, [0, 1], min_lag)
+        out.append({"pattern": "periodic", "variable": f"q[{names[k]}]", "joint_angle": names[k],
+                    "periods_per_turn": i + 1, "share": share, "p": p,
+                    "measure": {"periods_per_turn": i + 1, "amplitude": math.hypot(coef[0], coef[1])},
+                    "tried": M, "fitted": X[:, :2] @ coef[:2]})
+    return out
+
+
+def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray) -> list[dict]:
+    """Growth with |tau_j|, |qd_j|, |qdd_j|; concentration at j's velocity reversals (r: (N,))."""
+    y = r[rows]
+    z = y * y
+    out = []
+    one = np.ones(len(y))
+    for name, x in (("|tau|", np.abs(tau[rows, j])), ("|qd|", np.abs(ds.qd[rows, j])),
+                    ("|qdd|", np.abs(ds.qdd[rows, j]))):
+        if np.ptp(x) <= 0:
+            continue
+        b, r2, p = _one_sided(np.column_stack([one, x / np.ptp(x)]), z, min_lag)
+        hi, lo = x >= np.percentile(x, 80), x <= np.percentile(x, 50)
+        ratio = math.sqrt(np.mean(z[hi]) / max(np.mean(z[lo]), 1e-30)) if hi.any() and lo.any() else float("nan")
+        out.append({"pattern": "grows_with", "variable": name, "share": r2, "p": p,
+                    "measure": {"rms_ratio_top_fifth_to_lower_half": ratio}})
+    qd = np.abs(ds.qd[rows, j])
+    v95 = float(np.percentile(qd, 95))
+    if v95 > 1e-3:
+        rev = qd < 0.1 * v95
+        tf = float(rev.mean())
+        if 0.02 <= tf <= 0.98:
+            b, r2, p = _one_sided(np.column_stack([one, rev.astype(float)]), z, min_lag)
+            lift = float(z[rev].sum() / max(z.sum(), 1e-30)) / tf
+            out.append({"pattern": "at_reversals", "variable": "|qd|", "share": r2, "p": p,
+                        "measure": {"lift": lift, "time_fraction": tf}})
+    return out
+
+
+def trend_pattern(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int) -> dict | None:
+    """A drift of the residual's mean over time (one slope, an intercept per recording; r: (N,))."""
+    sl = ds.segment_slices(rows)
+    if not sl:
+        return None
+    N = sum(len(idx) for _, idx in sl)
+    X = np.zeros((N, 1 + len(sl)))
+    y = np.zeros(N)
+    span, k = 0.0, 0
+    for m, (_, idx) in enumerate(sl):
+        t = ds.t[idx] - ds.t[idx].mean()
+        X[k:k + len(idx), 0] = t
+        X[k:k + len(idx), 1 + m] = 1.0
+        y[k:k + len(idx)] = r[idx]
+        span = max(span, float(np.ptp(ds.t[idx])))
+        k += len(idx)
+    b, r2, p = _hac_wald(X, y, [0], min_lag)
+    # R² of the slope alone: the intercepts are not a pattern
+    yc = np.concatenate([y[X[:, 1 + m] > 0] - y[X[:, 1 + m] > 0].mean() for m in range(len(sl))])
+    share = 1.0 - float(np.sum((yc - b[0] * np.concatenate(
+        [X[X[:, 1 + m] > 0, 0] for m in range(len(sl))])) ** 2)) / max(float(yc @ yc), 1e-30)
+    return {"pattern": "trend", "variable": "t", "share": max(0.0, share), "p": p,
+            "measure": {"change_over_held_out_time": float(b[0] * span), "slope": float(b[0])},
+            "fitted": b[0] * X[:, 0], "order": np.concatenate([idx for _, idx in sl])}
+
+
+#: at most this many patterns per joint
+MAX_PATTERNS = 4
+
+
+def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray,
+             cols: dict) -> list[dict]:
+    """The significant patterns of joint j's residual, strongest first.
+
+    Stepwise: the strongest passing pattern is listed and (periodic, trend) removed from the
+    residual before the others are tested again, so that a pattern is listed only if it is
+    significant beyond the ones before it (a strong ripple otherwise makes unrelated harmonics
+    correlate by chance). ``share`` is relative to the joint's whole held-out residual power.
+    """
+    y = r[:, j].copy()
+    test_idx = np.flatnonzero(rows)
+    p0 = float(np.mean(y[rows] ** 2)) or 1e-30
+    out, used, K = [], set(), None
+    for _ in range(MAX_PATTERNS):
+        cand = periodic_patterns(names, y, rows, min_lag, cols) + envelope_patterns(ds, y, rows, j, min_lag, tau)
+        tr = trend_pattern(ds, y, rows, j, min_lag)
+        if tr is not None:
+            cand.append(tr)
+        if K is None:
+            K = sum(c.get("tried", 1) for c in cand)          # every regression looked at
+        scale = float(np.mean(y[rows] ** 2)) / p0
+        ok = []
+        for c in cand:
+            key = (c["pattern"], c["variable"])
+            c["p_bonferroni"] = min(1.0, c["p"] * K)
+            c["share"] = c["share"] * (scale if c["pattern"] in ("periodic", "trend") else 1.0)
+            if key not in used and c["p_bonferroni"] < ALPHA and c["share"] >= MIN_SHARE:
+                ok.append(c)
+        if not ok:
+            break
+        best = max(ok, key=lambda c: c["share"])
+        used.add((best["pattern"], best["variable"]))
+        fitted = best.pop("fitted", None)
+        if best["pattern"] == "periodic":
+            y[test_idx] -= fitted
+        elif best["pattern"] == "trend":
+            y[best.pop("order")] -= fitted
+        best.pop("tried", None)
+        best.pop("order", None)
+        best["text"] = pattern_text(best)
+        out.append(best)
+    return sorted(out, key=lambda c: -c["share"])
+
+
+def pattern_text(c: dict) -> str:
+    m = c["measure"]
+    if c["pattern"] == "periodic":
+        return (f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn "
+                f"({m['amplitude']:.2g} N·m, {c['share']:.0%} of the residual power)")
+    if c["pattern"] == "grows_with":
+        return (f"growing with {c['variable']} (RMS {m['rms_ratio_top_fifth_to_lower_half']:.2g}x larger in the "
+                f"top fifth of {c['variable']} than in its lower half)")
+    if c["pattern"] == "trend":
+        return f"trending in time ({m['change_over_held_out_time']:+.2g} N·m over the held-out time)"
+    return (f"concentrated at velocity reversals ({m['lift']:.2g}x the residual energy per unit time "
+            f"there, {m['time_fraction']:.0%} of the time)")
+
+
+def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: int, G: np.ndarray,
+                rmse_before: dict[str, float]) -> dict:
+    """The ``unexplained`` block of diagnosis.json (see the module doc)."""
+    rows = ds.test_rows
+    r = e - pred
+    moving = [k for k in range(len(names)) if np.ptp(ds.q[rows, k]) >= MIN_RANGE]
+    cols = {k: harmonic_columns(ds, k) for k in moving}
+    out = {}
+    for j, name in enumerate(names):
+        x = r[rows, j]
+        rmse = float(np.sqrt(np.mean(x * x)))
+        before = rmse_before[name]
+        noise = float(ds.noise[j])
+        above = bool(rmse >= ABOVE_NOISE * noise)
+        reg = regions(ds, G, r, rows, j)
+        out[name] = {
+            "rmse": rmse,
+            "fraction": float(min(1.0, rmse ** 2 / before ** 2)) if before > 0 else 0.0,
+            "above_noise": above,
+            "noise": noise,
+            "ratio_to_noise": rmse / noise if noise > 0 else None,
+            "where": {"regions": [g for g in reg if g["lift"] >= 1.5][:3] if above else [],
+                      "windows": windows(ds, r, rows, j) if above else []},
+            "structure": describe(ds, names, r, rows, j, min_lag, ds.tau, cols),
+        }
+    return out
+
+
+def rule_text() -> str:
+    return (f"a joint is above noise when its held-out RMSE after diagnosis is >= {ABOVE_NOISE:g} x its in-band "
+            f"torque noise; a residual pattern is listed when its HAC test (Newey-West, bandwidth >= 1 s, "
+            f"F or t with T/L - 1 dof) gives p x K < {ALPHA:g} (K = patterns tried on the joint, incl. "
+            f"{MAX_PERIODS} periods per turn of every moving joint's angle) and it accounts for >= "
+            f"{MIN_SHARE:.0%} of the residual power")
