@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from cobot_observer_core import effects as fx
 
+from .acceptance import dissipation_problem, harm_p, harm_problem
 from .library import Context
 from .locate import regions, windows
 from .report import sentence
@@ -56,7 +57,8 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         f["also_consistent_with"] = sel.alternatives.get(t.cand.key, [])
         f["worse_within_tolerance"] = [
             {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
-             "tolerance": selector.harm_tolerance(j)}
+             "tolerance": selector.harm_tolerance(j),
+             "p_worse": harm_p(e, pred_wo, fit.pred, selector.test_rows, j, selector.min_lag)}
             # rises below 1e-9 relative are floating-point round-off of the joint refit, not changes
             for j in range(n) if selector.rmse(fit.pred, j) > selector.rmse(pred_wo, j) * (1 + 1e-9)]
         findings.append(f)
@@ -78,7 +80,9 @@ def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict]
         worse = [f"{names[j]} {wo[j]:.4g} → {wi[j]:.4g} N·m (tolerance {selector.harm_tolerance(j):.2g})"
                  for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
         why = (f"in the final refit it makes the held-out RMSE worse: {', '.join(worse)}" if worse
-               else magnitude_problem(t.cand, fit.term_params(k), unc[k]))
+               else dissipation_problem(selector.ctx, fit, t.cand)
+               or harm_problem(selector, pred_wo, fit.pred, selector.opt.alpha)
+               or magnitude_problem(t.cand, fit.term_params(k), unc[k]))
         if why is not None:
             fails.append((sum(a * a - b * b for a, b in zip(wo, wi)), k, why))
     if not fails:

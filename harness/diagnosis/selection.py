@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .acceptance import dissipation_problem, harm_problem, stability_problem
 from .fitting import Fit, Term, fit_candidate, solve, weighted_sse  # noqa: F401  (re-exported)
 from .library import NESTED, Candidate, Context
 from .signals import Options
@@ -165,6 +166,7 @@ class Selector:
         fit.pred = new
         tr = Trial(cand, fit, before, after, float(d.mean()), d, stat, p, p_dm, floor_ok, fit.physical())
         tr.r0, tr.r1, tr.J = r0, r1, J
+        tr.pred_before = pred_cur          # what the trial is compared with (rule (d'))
         return tr
 
     def reweigh(self, tr: Trial, w: np.ndarray) -> Trial:
@@ -192,6 +194,25 @@ class Selector:
         k = len(tr.fit.terms) - 1
         return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
 
+    def problem(self, t: "Trial", ok: list["Trial"], pred: np.ndarray, w: np.ndarray) -> str | None:
+        """Why a passing trial may not be accepted (rules (c'), (d), (d'), (f), (e)), or None."""
+        worse = self.worse_joints(t)
+        if worse:
+            return "makes the held-out RMSE worse: " + ", ".join(
+                f"{self.ctx.names[j]} {t.rmse_before[j]:.4g} → {t.rmse_after[j]:.4g} N·m" for j in worse)
+        return (dissipation_problem(self.ctx, t.fit, t.cand) or harm_problem(self, t.pred_before, t.fit.pred, self.opt.alpha)
+                or stability_problem(t, [o for o in ok if self.rival(t, o)
+                                                     and dissipation_problem(self.ctx, o.fit, o.cand) is None]) or self.interval_problem(t, w))
+
+    def rival(self, t: "Trial", o: "Trial") -> bool:
+        """Another passing candidate on the same joints that is a different explanation (|corr| below the
+        ambiguity threshold: look-alikes are the ambiguity rule's business). Non-dissipative friction is no
+        rival (it cannot be accepted)."""
+        if o is t or list(o.J) != list(t.J):
+            return False
+        te = self.test_rows
+        return abs(weighted_corr(t.contrib[te], o.contrib[te])) < self.opt.ambiguity_corr
+
     def run(self, progress=None, label: str = "diagnose") -> Selection:
         opt, n = self.opt, self.ctx.n
         sel = Selection()
@@ -218,11 +239,8 @@ class Selector:
             K = max(1, len(trials))
             ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
             rejected = []
-            for t in sorted(ok, key=lambda t: -t.gain):     # rules (d) and (e), best first
-                worse = self.worse_joints(t)
-                why = ("makes the held-out RMSE worse: " + ", ".join(
-                    f"{self.ctx.names[j]} {t.rmse_before[j]:.4g} → {t.rmse_after[j]:.4g} N·m" for j in worse)
-                       if worse else self.interval_problem(t, w))
+            for t in sorted(ok, key=lambda t: -t.gain):     # rules (c'), (d), (d'), (e), (f), best first
+                why = self.problem(t, ok, pred, w)
                 if why is None:
                     break
                 rejected.append({"candidate": t.cand.key, "reason": why})
@@ -237,7 +255,7 @@ class Selector:
                 break
             best0 = max(ok, key=lambda t: t.gain)
             best, alts = self.indistinguishable(best0, ok)
-            if best is not best0 and not alts and (self.worse_joints(best) or self.interval_problem(best, w)):
+            if best is not best0 and not alts and self.problem(best, ok, pred, w):
                 best = best0          # the simpler look-alike fails (d)/(e): keep the checked one
             if alts:
                 sel.ambiguous.append(self.ambiguity_entry(best, alts))
