@@ -60,9 +60,7 @@ def _cmd_diagnose(a) -> int:
         print(f["explanation"])
     for amb in r["ambiguous"]:
         print(f"{amb['text']} -> {amb['separating_motion']}")
-    if not r["findings"] and not r["ambiguous"]:
-        print("no effect passed the acceptance rule (the nominal model explains the data to the noise level "
-              "or the candidates do not help)")
+    print(r["summary"])
     ev = r["collision_like_events"]
     if ev:
         print(f"{len(ev)} collision-like event(s) excluded: "

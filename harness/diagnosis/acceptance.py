@@ -3,11 +3,12 @@
 (c') **dissipative friction**: friction turns mechanical power into heat. A friction finding
      on joint j is accepted only if the joint's *total* friction torque with it (the nominal
      model's + every accepted friction effect on j + the candidate) dissipates power on the
-     data: P = mean(tau_f qd) > 0 and the normalised dissipation D = P / (RMS tau_f RMS qd)
-     >= :data:`MIN_DISSIPATION` (an ideal damper has D = 1, Coulomb friction on a sinusoid
-     0.8-0.9; a position ripple alone is conservative, its mean power is the change of a
-     potential over the record, D ~ 0). A torque pattern that does no work is not friction:
-     it stays in the residual and is described under ``unexplained``.
+     data: P = mean(tau_f qd) > 0 and the dissipated share of its power D = P / mean(|tau_f qd|)
+     >= :data:`MIN_DISSIPATION` (any friction that opposes the motion, Coulomb, viscous, Stribeck,
+     has D = 1; a position ripple alone is conservative: its power changes sign and integrates to
+     the change of a potential, D ~ 0; Coulomb plus a ripple five times larger still has D ~ 0.3).
+     A torque pattern that does no work is not friction: it stays in the residual and is
+     described under ``unexplained``.
 (d') **no joint significantly worse**: besides rule (d)'s practical tolerance, a candidate is
      rejected when the one-sided HAC Diebold-Mariano test says it makes any joint's held-out
      squared error larger (p < alpha; arm-wide effects such as a payload are checked on every
@@ -25,7 +26,7 @@ from cobot_observer_core import effects as fx
 from .stats import dm_test
 
 #: rule (c'): smallest normalised dissipation of a joint's total friction torque
-MIN_DISSIPATION = 0.1
+MIN_DISSIPATION = 0.2
 #: rule (f): contiguous blocks of the held-out data
 N_BLOCKS = 3
 
@@ -40,7 +41,7 @@ def dissipation(ctx, fit, j: int) -> tuple[float, float]:
             tau_f += c[:, j]
     tf, qd = tau_f[rows], ds.qd[rows, j]
     P = float(np.mean(tf * qd))
-    den = float(np.sqrt(np.mean(tf * tf) * np.mean(qd * qd)))
+    den = float(np.mean(np.abs(tf * qd)))
     return P, (P / den if den > 0 else 0.0)
 
 
@@ -52,7 +53,7 @@ def dissipation_problem(ctx, fit, cand) -> str | None:
     if P > 0 and D >= MIN_DISSIPATION:
         return None
     return (f"not dissipative: with it the total friction torque on {cand.joint_name} dissipates "
-            f"mean(tau_f·qd) = {P:.3g} W, normalised {D:.2g} < {MIN_DISSIPATION:g} (a torque that does no "
+            f"mean(tau_f·qd) = {P:.3g} W, {D:.0%} of mean|tau_f·qd| < {MIN_DISSIPATION:.0%} (a torque that does no "
             "work is not friction; left unexplained)")
 
 

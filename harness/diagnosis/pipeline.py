@@ -25,7 +25,7 @@ from .library import Context, build_library
 from .locate import bursts, locate
 from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
-from .unexplained import rule_text as unexplained_rule, unexplained
+from .unexplained import rule_text as unexplained_rule, summary, unexplained
 from ..outputs import staged_output, write_json
 from ..progress import bar
 from ..recording import read_recording, refuse_implausible, warn
@@ -144,6 +144,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
                                    final.rmse_before),
         "unexplained_rule": unexplained_rule(),
     }
+    result["summary"] = summary(result)
     if command:
         result["command"] = command
     from .report import next_step_commands

@@ -233,6 +233,21 @@ def next_steps(result: dict) -> list[str]:
             "Set collision thresholds for it from collision-free recordings:", "", "```", c[2], "```", ""]
 
 
+def unexplained_section(result: dict) -> list[str]:
+    """What the diagnosed model still misses, per joint (diagnosis.json -> unexplained)."""
+    un = result["unexplained"]
+    L = ["## What stays unexplained", "", f"Rule: {result['unexplained_rule']}.", "",
+         "| joint | held-out RMSE after | unexplained share of the nominal residual power | x noise | "
+         "above noise | structure |", "|---|---|---|---|---|---|"]
+    for j in result["joints"]:
+        u = un[j]
+        st = "; ".join(f"{c['text']} (p·K = {c['p_bonferroni']:.2g})" for c in u["structure"]) or "none significant"
+        ratio = f"{u['ratio_to_noise']:.1f}" if u["ratio_to_noise"] is not None else "n/a"
+        L.append(f"| {j} | {_fmt(u['rmse'], 'N·m')} | {u['fraction']:.0%} | {ratio} | "
+                 f"{'yes' if u['above_noise'] else 'no'} | {st} |")
+    return L + [""]
+
+
 def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) -> None:
     names = result["joints"]
     L = ["# Sim-to-real mismatch diagnosis", ""]
@@ -248,13 +263,10 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
         L.append(f"- note: {note}")
     for w in result.get("data_warnings", []):
         L.append(f"- **data warning**: {w}")
-    L += ["", "## Result", ""]
+    L += ["", "## Result", "", result["summary"], ""]
     if result["findings"]:
-        L += [f"{len(result['findings'])} effect(s) accepted, {ORDER_TEXT}:", ""]
+        L += [f"Accepted, {ORDER_TEXT}:", ""]
         L += [f"{k + 1}. {f['explanation']}" for k, f in enumerate(result["findings"])]
-    else:
-        L.append("No effect passed the acceptance rule: on this data the nominal model is as good as it gets "
-                 "with the candidate effects.")
     if result.get("dropped"):
         L += ["", "Accepted during the selection but dropped by the final refit (not written to the parameter "
               "file):", ""]
@@ -310,6 +322,7 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
             plot_finding(stage / png, ctx, final, k, f, names)
             L += ["", f"![finding {k + 1}]({png})"]
         L.append("")
+    L += unexplained_section(result)
     L += next_steps(result)
     L += ["## Locate: where the nominal model misses torque", ""]
     L += ["| joint | residual RMS | torque RMS | relative | after diagnosis | concentrated in | worst windows |",

@@ -224,6 +224,41 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
     return sorted(out, key=lambda c: -c["share"])
 
 
+def short_text(c: dict) -> str:
+    """The pattern in a few words (for the summary sentence)."""
+    if c["pattern"] == "periodic":
+        return f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn"
+    if c["pattern"] == "grows_with":
+        return f"growing with {c['variable']}"
+    if c["pattern"] == "trend":
+        return "trending in time"
+    return "concentrated at velocity reversals"
+
+
+def summary(result: dict) -> str:
+    """The report's summary sentence: what was found and, per joint above noise, what is left.
+
+    It never says the model is as good as it can be while a joint's held-out residual is above
+    the noise (``unexplained[j].above_noise``).
+    """
+    un = result["unexplained"]
+    nf = len(result["findings"])
+    found = (f"{nf} effect(s) accepted" if nf else "No effect of the vocabulary passed the acceptance rule")
+    above = [j for j in result["joints"] if un[j]["above_noise"]]
+    if not above:
+        return (f"{found}; every joint's held-out residual is at the noise level (below {ABOVE_NOISE:g} x its "
+                "in-band torque noise): nothing is left to explain" + (" after them." if nf else "."))
+    parts = []
+    for j in sorted(above, key=lambda j: -un[j]["rmse"]):
+        u = un[j]
+        what = ", ".join(short_text(c) for c in u["structure"][:2]) or "no pattern the tool can state"
+        parts.append(f"{j}: {u['fraction']:.0%} of the residual power unexplained, {u['rmse']:.2g} N·m held-out "
+                     f"RMSE ({u['ratio_to_noise']:.0f} x the noise), {what}")
+    return (f"{found}, but {len(above)} joint(s) stay well above the noise (held-out RMSE >= {ABOVE_NOISE:g} x "
+            "in-band noise), with physics outside the vocabulary or not resolved on this data: "
+            + "; ".join(parts) + ".")
+
+
 def pattern_text(c: dict) -> str:
     m = c["measure"]
     if c["pattern"] == "periodic":
