@@ -92,6 +92,23 @@ CASES = {
 }
 
 
+#: friction the nominal model (and the truth) already has for a case: a position ripple is friction
+#: only on a joint whose friction dissipates (rule (c') of diagnosis/acceptance.py), so the concealed
+#: ripple sits on top of a known Coulomb friction, as on any geared joint
+NOMINAL_EXTRA = {"position_ripple": [{"effect": "coulomb_friction", "joint": "j3", "parameters": {"fc": 1.0}}]}
+
+
+def _nominal_with(lab, effect: str) -> Path:
+    extra = NOMINAL_EXTRA.get(effect)
+    if not extra:
+        return lab["nominal"]
+    d = json.loads(Path(lab["nominal"]).read_text())
+    d["effects"] += extra
+    path = lab["root"] / f"nominal_{effect}.json"
+    path.write_text(json.dumps(d))
+    return path
+
+
 def _value(f: dict, key: str) -> float:
     p, d = f["parameters"], f["derived"]
     if key == "scale-1":
@@ -104,8 +121,10 @@ def _value(f: dict, key: str) -> float:
 @pytest.mark.parametrize("effect", list(CASES))
 def test_concealed_effect_is_named_fitted_and_modelled(lab, effect):
     joint, entry, checks, plant = CASES[effect]
-    rec = lab["record"](effect, [{"effect": effect, "joint": joint, "parameters": entry}], **plant)
-    r = run(lab, rec, effect)
+    rec = lab["record"](effect, NOMINAL_EXTRA.get(effect, []) + [{"effect": effect, "joint": joint,
+                                                                   "parameters": entry}], **plant)
+    nominal = _nominal_with(lab, effect)
+    r = diagnose(lab["urdf"], nominal, [rec], lab["root"] / f"out_{effect}", plot=False, show_progress=False)
     assert r["findings"], f"nothing found; steps: {r['steps'][:1]}"
     first = r["findings"][0]
     assert (first["effect"], first["joint"]) == (effect, joint), [f["explanation"] for f in r["findings"]]

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from cobot_observer_core import effects as fx
 
-from .acceptance import dissipation_problem, harm_p, harm_problem
+from .acceptance import dissipation, dissipation_problem, harm_p, harm_problem
 from .library import Context
 from .locate import regions, windows
 from .report import sentence
@@ -136,6 +136,9 @@ def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, 
          "explanation": "", "torque_explained": explained,
          "explained_fraction": share, "derived": derived, "previous": cand.existing() or None,
          "key": cand.key}
+    if fx.EFFECTS[cand.effect].kind == "friction" and cand.joint is not None:
+        P, D = dissipation(ctx, fit, cand.joint)      # rule (c'): the joint's total friction, with it
+        f["dissipation"] = {"joint": cand.joint_name, "mean_power": P, "dissipated_share": D}
     f["explanation"] = sentence(f)
     return f
 

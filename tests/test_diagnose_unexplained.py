@@ -1,0 +1,232 @@
+"""What stays unexplained, and statistics you can trust when the truth is outside the vocabulary.
+
+Plant-generated (ArmPlant FMU, noise on: tau 0.05 N·m, qd 1e-3 rad/s, q 1e-5 rad), 40 s of
+the Fourier excitation of tests/test_diagnose.py at 100 Hz, diagnosed against the nominal
+cobot6r (its rotor inertias, no friction) with the default options:
+
+* cogging at 50 periods per joint turn on j3 (``cogging_torque``, plant-only: no candidate of
+  the vocabulary can express it) must end in ``unexplained``;
+* a recording that matches the model must give nothing, and say so;
+* a forearm 15 % heavier than in the URDF (the plant is built from a modified URDF, the
+  diagnosis uses the nominal one), four noise seeds: the same accepted set in every seed,
+  reported uncertainties consistent with the spread over the seeds, no non-dissipative
+  friction, no effect that makes any joint's held-out fit worse.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cobot_observer.build import build_fmu, model_files
+from cobot_observer.cosim.fmu_host import FmuInstance
+from cobot_observer.diagnosis import diagnose
+from cobot_observer.diagnosis.acceptance import MIN_DISSIPATION
+from cobot_observer.diagnosis.unexplained import ABOVE_NOISE
+from cobot_observer.recording import recording_columns, write_csv
+
+NOISE = {"noise_tau": 0.05, "noise_q": 1e-5, "noise_qd": 1e-3}
+FOURIER = {"trajectory": 2, "q_start": [0.0, -0.6, 1.2, -0.5, 0.8, 0.0],
+           "fourier_amplitude": [1.0, 0.6, 0.8, 1.2, 1.2, 1.5], "fourier_frequency": 0.2,
+           "fourier_harmonics": 6, "fourier_seed": 3, "duration": 1000.0, "seed": 1, **NOISE}
+T_END, STEP = 40.0, 0.01
+SEEDS = (1, 2, 3, 4)
+ALPHA = 0.01                      # the selection's default significance level
+#: "as good as it gets" and its variants: claims that nothing more can be explained
+GOOD_AS_IT_GETS = re.compile(r"as good as (it|can) (gets?|be)|cannot be improved|nothing (more|else) to (explain|gain)",
+                             re.IGNORECASE)
+
+
+def heavier_link_urdf(urdf: Path, link: str, factor: float, out: Path) -> Path:
+    """The URDF with one link's mass x factor (its centre of mass and inertia tensor as in the URDF)."""
+    txt = urdf.read_text()
+    i = txt.index(f'<link name="{link}">')
+    k = txt.index("</link>", i)
+    blk = re.sub(r'<mass value="([-0-9.eE+]+)"/>', lambda m: f'<mass value="{float(m.group(1)) * factor:.10g}"/>',
+                 txt[i:k])
+    out.write_text(txt[:i] + blk + txt[k:])
+    return out
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """Nominal cobot6r model (rotor inertia, no friction), a cached recording + diagnosis factory."""
+    root = tmp_path_factory.mktemp("unexplained")
+    urdf, params = model_files("cobot6r")
+    d = json.loads(Path(params).read_text())
+    d["effects"] = [e for e in d["effects"] if e["effect"] == "rotor_inertia"]
+    nominal = root / "nominal.json"
+    nominal.write_text(json.dumps(d))
+    heavy = heavier_link_urdf(Path(urdf), "forearm_link", 1.15, root / "heavy_forearm.urdf")
+    cache: dict[str, dict] = {}
+
+    def run(name: str, extra: list[dict], plant_urdf: Path = Path(urdf), fmu_name: str | None = None,
+            **plant) -> dict:
+        if name in cache:
+            return cache[name]
+        true = json.loads(nominal.read_text())
+        true["effects"] += extra
+        tp = root / f"true_{name}.json"
+        tp.write_text(json.dumps(true))
+        fmu = build_fmu("plant", plant_urdf, tp, root / "fmus", fmu_name or f"true_{name}", reuse=True)
+        inst = FmuInstance(fmu, "plant")
+        try:
+            inst.initialize(0.0, T_END, dict(FOURIER, **plant))
+            vrs = [inst.vr(f"{b}[{i}]") for b in ("q", "qd", "tau") for i in range(1, 7)]
+            N = round(T_END / STEP) + 1
+            rows = []
+            for k in range(N):
+                rows.append(inst.fmu.getReal(vrs))
+                if k < N - 1:
+                    inst.fmu.doStep(currentCommunicationPoint=k * STEP, communicationStepSize=STEP)
+        finally:
+            inst.close()
+        a = np.array(rows)
+        rec = root / f"rec_{name}.csv"
+        write_csv(rec, recording_columns(np.arange(N) * STEP, a[:, :6], a[:, 6:12], a[:, 12:]))
+        out = root / f"out_{name}"
+        r = diagnose(urdf, nominal, [rec], out, plot=False, show_progress=False)
+        r["report_md"] = (out / "report.md").read_text()
+        cache[name] = r
+        return r
+
+    def heavy_runs() -> list[dict]:
+        return [run(f"heavy_s{s}", [], heavy, fmu_name="heavy_forearm", seed=s) for s in SEEDS]
+
+    return {"run": run, "heavy": heavy_runs}
+
+
+COGGING = {"effect": "cogging_torque", "joint": "j3", "parameters": {"amplitude": 0.5, "periods": 50.0, "phase": 0.3}}
+
+
+# ---------------------------------------------------------------------------
+# (i) outside every vocabulary: cogging at 50 periods per turn
+# ---------------------------------------------------------------------------
+def test_cogging_outside_the_vocabulary_ends_in_unexplained(lab):
+    r = lab["run"]("cogging", [COGGING])
+    u = r["unexplained"]["j3"]
+    print(f"\n[cogging] j3 held-out RMSE {u['rmse']:.3g} N·m, fraction {u['fraction']:.2f}, "
+          f"{u['ratio_to_noise']:.1f} x noise; structure: {[c['text'] for c in u['structure']]}\n  {r['summary']}")
+    # no finding is claimed on that joint (nor an arm-wide one that explains a tenth of it)
+    assert not [f for f in r["findings"] if f["joint"] == "j3"], [f["explanation"] for f in r["findings"]]
+    for f in r["findings"]:
+        if f["joint"] is None:
+            assert f["rmse_before"]["j3"] ** 2 - f["rmse_after"]["j3"] ** 2 < 0.1 * u["rmse"] ** 2
+    assert u["fraction"] >= 0.5 and u["above_noise"] is True
+    top = u["structure"][0]
+    assert top["pattern"] == "periodic" and top["joint_angle"] == "j3", u["structure"]
+    assert abs(top["periods_per_turn"] - 50) <= 1 and top["p_bonferroni"] < ALPHA
+    assert top["measure"]["amplitude"] == pytest.approx(0.5, rel=0.3)        # the filtered sine's size
+    # only the cogging joint is well above the noise: the coupling into j1, j2 is not blamed
+    assert [j for j, x in r["unexplained"].items() if x["above_noise"]] == ["j3"]
+    # the summary sentence says how much is unexplained on j3 and what it looks like
+    s = r["summary"]
+    assert re.search(r"j3: \d+% of the residual power unexplained, [0-9.]+ N·m held-out RMSE", s), s
+    assert re.search(r"periodic in j3 angle with (49|50|51) periods per turn", s), s
+    assert not GOOD_AS_IT_GETS.search(s) and not GOOD_AS_IT_GETS.search(r["report_md"])
+    assert s in r["report_md"] and "## What stays unexplained" in r["report_md"]
+
+
+# ---------------------------------------------------------------------------
+# (ii) noise only
+# ---------------------------------------------------------------------------
+def test_noise_only_recording_no_finding_nothing_above_noise(lab):
+    r = lab["run"]("none", [])
+    assert r["findings"] == [] and r["ambiguous"] == []
+    for j, u in r["unexplained"].items():
+        assert u["above_noise"] is False, (j, u["rmse"], u["noise"])
+        assert u["ratio_to_noise"] < ABOVE_NOISE
+        assert u["structure"] == [], (j, u["structure"])       # no pattern in noise passes the test
+        assert u["where"] == {"regions": [], "windows": []}
+    s = r["summary"]
+    assert "every joint's held-out residual is at the noise level" in s and "nothing is left to explain" in s, s
+    assert s in r["report_md"]
+
+
+# ---------------------------------------------------------------------------
+# (iii) a heavier forearm, four noise seeds
+# ---------------------------------------------------------------------------
+def _accepted(r: dict) -> list[tuple[str, str | None]]:
+    return sorted((f["effect"], f["joint"] or "arm") for f in r["findings"])
+
+
+def test_heavier_forearm_same_accepted_set_for_every_noise_seed(lab):
+    runs = lab["heavy"]()
+    sets = [_accepted(r) for r in runs]
+    print("\n[heavy forearm] accepted: " + " | ".join(", ".join(f"{e}:{j}" for e, j in s) for s in sets))
+    assert sets[0], "nothing accepted"
+    assert all(s == sets[0] for s in sets), sets
+    # the joints it cannot explain are said to be above noise, with a number; never "as good as it gets"
+    for r in runs:
+        assert not GOOD_AS_IT_GETS.search(r["summary"]) and not GOOD_AS_IT_GETS.search(r["report_md"])
+        for j, u in r["unexplained"].items():
+            if u["above_noise"]:
+                assert f"{j}: " in r["summary"]
+
+
+def test_heavier_forearm_reported_sigma_agrees_with_the_seed_spread(lab):
+    """Per parameter of every finding: the spread over 4 seeds is at most 2 x the median reported
+    sigma (not overconfident), the median sigma at most 25 x the spread (not uselessly wide), and
+    every seed's 95 % interval contains the other seeds' mean."""
+    runs = lab["heavy"]()
+    assert all(_accepted(r) == _accepted(runs[0]) for r in runs)
+    rows = []
+    for f0 in runs[0]["findings"]:
+        fs = [next(f for f in r["findings"] if f["key"] == f0["key"]) for r in runs]
+        for key in f0["uncertainty"]:
+            def val(f):
+                p = f["parameters"]
+                if "[" in key:
+                    b, i = key[:-1].split("[")
+                    return float(p[b][int(i)])
+                return float(p[key])
+            x = np.array([val(f) for f in fs])
+            sd = np.array([f["uncertainty"][key]["std"] for f in fs])
+            spread = float(np.std(x, ddof=1))
+            rows.append((f0["key"], key, spread, float(np.median(sd))))
+            assert spread <= 2.0 * np.median(sd), (f0["key"], key, x, sd)
+            for i in range(len(x)):
+                others = np.delete(x, i).mean()
+                assert abs(x[i] - others) <= 1.96 * sd[i] + 1e-12, (f0["key"], key, x, sd)
+            assert np.median(sd) <= 25.0 * max(spread, 1e-12), (f0["key"], key, x, sd)
+    print("\n[heavy forearm] parameter: seed spread vs median reported sigma (ratio sigma/spread)\n  "
+          + "\n  ".join(f"{k} {p}: {s:.3g} vs {m:.3g} ({m / s:.1f})" for k, p, s, m in rows))
+    assert rows
+
+
+def test_heavier_forearm_no_non_dissipative_friction(lab):
+    """The 15 %-heavier forearm's gravity torque fits a position ripple on j2/j3 (no friction there):
+    it is rejected as not dissipative and never written as friction."""
+    for r in lab["heavy"]() + [lab["run"]("cogging", [COGGING])]:
+        for f in r["findings"]:
+            if "dissipation" in f:
+                d = f["dissipation"]
+                assert d["mean_power"] > 0 and d["dissipated_share"] >= MIN_DISSIPATION, f["explanation"]
+        assert not [f for f in r["findings"] if f["effect"] == "position_ripple"], r["summary"]
+    rejected = [x for s in lab["heavy"]()[0]["steps"] for x in s["rejected"]]
+    assert any(x["candidate"].startswith("position_ripple:") and x["reason"].startswith("not dissipative")
+               for x in rejected), rejected
+
+
+def test_heavier_forearm_no_accepted_effect_worsens_any_joint(lab):
+    """Arm-wide effects are checked on every joint: the payload that would fit j2/j3 makes j4 worse
+    and is rejected; whatever is accepted leaves no joint significantly worse."""
+    for r in lab["heavy"]():
+        for f in r["findings"]:
+            for x in f["worse_within_tolerance"]:
+                assert x["with"] - x["without"] <= x["tolerance"], (f["key"], x)
+                assert x["p_worse"] >= ALPHA, (f["key"], x)
+        assert not [f for f in r["findings"] if f["effect"] == "payload"]
+        rejected = [x for s in r["steps"] for x in s["rejected"] if x["candidate"] == "payload:arm"]
+        assert rejected and "worse" in rejected[0]["reason"], rejected
+
+
+# ---------------------------------------------------------------------------
+# (iv) the words
+# ---------------------------------------------------------------------------
+def test_no_module_claims_the_model_is_as_good_as_it_gets():
+    root = Path(__file__).resolve().parents[1] / "harness"
+    hits = [str(p) for p in root.rglob("*.py") if GOOD_AS_IT_GETS.search(p.read_text(encoding="utf-8"))]
+    assert hits == []
