@@ -26,6 +26,8 @@ EVERY_EFFECT = [
     # plant-only: load_model accepts it, the observer (and its compiled kernel) never evaluates it
     {"effect": "lugre_friction", "joint": "wrist_2_joint",
      "parameters": {"fc": 1.0, "fs": 1.4, "vs": 0.05, "sigma0": 7000.0, "sigma1": 50.0, "fv": 0.5}},
+    # plant-only as well: motor/gear cogging at 50 periods per joint turn
+    {"effect": "cogging_torque", "joint": "wrist_3_joint", "parameters": {"amplitude": 0.3, "periods": 50.0, "phase": 0.0}},
 ]
 
 

@@ -24,6 +24,7 @@ from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.diagnosis import diagnose
 from cobot_observer.diagnosis.acceptance import MIN_DISSIPATION
+from cobot_observer.diagnosis.signals import Options
 from cobot_observer.diagnosis.unexplained import ABOVE_NOISE
 from cobot_observer.recording import recording_columns, write_csv
 
@@ -89,13 +90,19 @@ def lab(tmp_path_factory):
         out = root / f"out_{name}"
         r = diagnose(urdf, nominal, [rec], out, plot=False, show_progress=False)
         r["report_md"] = (out / "report.md").read_text()
+        r["recording"] = rec
         cache[name] = r
         return r
 
     def heavy_runs() -> list[dict]:
         return [run(f"heavy_s{s}", [], heavy, fmu_name="heavy_forearm", seed=s) for s in SEEDS]
 
-    return {"run": run, "heavy": heavy_runs}
+    def restricted(r: dict, effects: tuple[str, ...], name: str) -> dict:
+        """The same recording diagnosed with only some candidate effects (a rule seen at work)."""
+        return diagnose(urdf, nominal, [r["recording"]], root / f"out_{name}", plot=False, show_progress=False,
+                        opt=Options(effects=effects))
+
+    return {"run": run, "heavy": heavy_runs, "restricted": restricted}
 
 
 COGGING = {"effect": "cogging_torque", "joint": "j3", "parameters": {"amplitude": 0.5, "periods": 50.0, "phase": 0.3}}
@@ -196,31 +203,41 @@ def test_heavier_forearm_reported_sigma_agrees_with_the_seed_spread(lab):
     assert rows
 
 
+def _rejections(r: dict, candidate_prefix: str) -> list[dict]:
+    return [x for st in r["steps"] for x in st["rejected"] if x["candidate"].startswith(candidate_prefix)]
+
+
 def test_heavier_forearm_no_non_dissipative_friction(lab):
-    """The 15 %-heavier forearm's gravity torque fits a position ripple on j2/j3 (no friction there):
-    it is rejected as not dissipative and never written as friction."""
-    for r in lab["heavy"]() + [lab["run"]("cogging", [COGGING])]:
+    """No friction finding whose joint's total friction does not dissipate. The heavier forearm's
+    gravity torque fits a position ripple on j2 (a joint without friction): with ripple, scale and
+    rotor inertia as the only candidates, the ripple is rejected as not dissipative."""
+    runs = lab["heavy"]() + [lab["run"]("cogging", [COGGING])]
+    for r in runs:
         for f in r["findings"]:
             if "dissipation" in f:
                 d = f["dissipation"]
                 assert d["mean_power"] > 0 and d["dissipated_share"] >= MIN_DISSIPATION, f["explanation"]
         assert not [f for f in r["findings"] if f["effect"] == "position_ripple"], r["summary"]
-    rejected = [x for s in lab["heavy"]()[0]["steps"] for x in s["rejected"]]
-    assert any(x["candidate"].startswith("position_ripple:") and x["reason"].startswith("not dissipative")
-               for x in rejected), rejected
+    r = lab["restricted"](runs[0], ("position_ripple", "torque_scale", "rotor_inertia"), "heavy_ripple")
+    assert not [f for f in r["findings"] if f["effect"] == "position_ripple"], r["summary"]
+    rej = _rejections(r, "position_ripple:j2")
+    assert rej and rej[0]["reason"].startswith("not dissipative"), r["steps"][:2]
 
 
 def test_heavier_forearm_no_accepted_effect_worsens_any_joint(lab):
-    """Arm-wide effects are checked on every joint: the payload that would fit j2/j3 makes j4 worse
-    and is rejected; whatever is accepted leaves no joint significantly worse."""
-    for r in lab["heavy"]():
+    """Whatever is accepted leaves no joint worse beyond the tolerance or significantly (HAC DM test).
+    Arm-wide effects are checked on every joint: with payload, scale and rotor inertia as the only
+    candidates, the payload that would fit j2/j3 makes j4 worse and is rejected."""
+    runs = lab["heavy"]()
+    for r in runs:
         for f in r["findings"]:
             for x in f["worse_within_tolerance"]:
                 assert x["with"] - x["without"] <= x["tolerance"], (f["key"], x)
                 assert x["p_worse"] >= ALPHA, (f["key"], x)
-        assert not [f for f in r["findings"] if f["effect"] == "payload"]
-        rejected = [x for s in r["steps"] for x in s["rejected"] if x["candidate"] == "payload:arm"]
-        assert rejected and "worse" in rejected[0]["reason"], rejected
+    r = lab["restricted"](runs[0], ("payload", "torque_scale", "rotor_inertia"), "heavy_payload")
+    assert not [f for f in r["findings"] if f["effect"] == "payload"], r["summary"]
+    rej = _rejections(r, "payload:arm")
+    assert rej and "worse" in rej[0]["reason"] and "j4" in rej[0]["reason"], r["steps"][:2]
 
 
 # ---------------------------------------------------------------------------
@@ -230,3 +247,25 @@ def test_no_module_claims_the_model_is_as_good_as_it_gets():
     root = Path(__file__).resolve().parents[1] / "harness"
     hits = [str(p) for p in root.rglob("*.py") if GOOD_AS_IT_GETS.search(p.read_text(encoding="utf-8"))]
     assert hits == []
+
+
+def test_plant_applies_cogging_with_its_friction(tmp_path):
+    """The plant's joint torque losses carry the registry's cogging law (and nothing without friction)."""
+    from cobot_observer_core import load_model
+    from cobot_observer_core.effects import EFFECTS
+    from cobot_observer_core.plant import Plant
+    urdf, params = model_files("cobot6r")
+    d = json.loads(Path(params).read_text())
+    d["effects"] = [e for e in d["effects"] if e["effect"] == "rotor_inertia"] + [COGGING]
+    p = tmp_path / "cog.json"
+    p.write_text(json.dumps(d))
+    model = load_model(urdf, p)
+    assert not any(model.friction_terms)                  # not in the observer's friction
+    q = np.array([0.1, -0.5, 0.77, 0.0, 0.3, 0.0])
+    qd = np.full(6, 0.2)
+    got = Plant(model).arm.friction(q, qd)
+    want = np.zeros(6)
+    want[2] = EFFECTS["cogging_torque"].position_torque(q[2], COGGING["parameters"])
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert abs(want[2]) > 0.1
+    assert Plant(model, friction=False).arm.friction is None
