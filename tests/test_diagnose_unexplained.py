@@ -24,7 +24,7 @@ from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.diagnosis import diagnose
 from cobot_observer.diagnosis.acceptance import MIN_DISSIPATION
-from cobot_observer.diagnosis.signals import Options
+from cobot_observer.diagnosis.signals import Options, make_dataset
 from cobot_observer.diagnosis.unexplained import ABOVE_NOISE
 from cobot_observer.recording import recording_columns, write_csv
 
@@ -102,7 +102,7 @@ def lab(tmp_path_factory):
         return diagnose(urdf, nominal, [r["recording"]], root / f"out_{name}", plot=False, show_progress=False,
                         opt=Options(effects=effects))
 
-    return {"run": run, "heavy": heavy_runs, "restricted": restricted}
+    return {"run": run, "heavy": heavy_runs, "restricted": restricted, "nominal": nominal}
 
 
 COGGING = {"effect": "cogging_torque", "joint": "j3", "parameters": {"amplitude": 0.5, "periods": 50.0, "phase": 0.3}}
@@ -150,6 +150,38 @@ def test_noise_only_recording_no_finding_nothing_above_noise(lab):
     s = r["summary"]
     assert "every joint's held-out residual is at the noise level" in s and "nothing is left to explain" in s, s
     assert s in r["report_md"]
+
+
+def test_each_structure_pattern_is_found_on_a_known_residual(lab):
+    """The structure tests on the noise-only recording's residual plus one known pattern per joint:
+    each is listed first, with its own words; the untouched joint gets none."""
+    from cobot_observer.diagnosis.library import Context
+    from cobot_observer.diagnosis.pipeline import selector_lag
+    from cobot_observer.diagnosis.unexplained import unexplained
+    from cobot_observer.recording import read_recording
+    from cobot_observer_core import load_model
+    r = lab["run"]("none", [])
+    urdf, _ = model_files("cobot6r")
+    model = load_model(urdf, lab["nominal"])
+    opt = Options()
+    ds = make_dataset([read_recording(r["recording"], model.n)], [], model.n, opt)
+    ctx = Context(ds, model)
+    e, t = ctx.e.copy(), ds.t
+    e[:, 0] += 0.2 * np.sin(7 * ds.q[:, 0] + 0.4)                                  # 7 periods per turn of j1
+    e[:, 1] += 0.4 * np.abs(ds.tau[:, 1]) / np.abs(ds.tau[:, 1]).max() * np.sign(ds.qd[:, 1])   # load-dependent
+    e[:, 3] += 0.6 * (t - t.min()) / np.ptp(t) - 0.45                              # a drift, ~zero-mean held out
+    e[:, 4] += 0.3 * np.exp(-(ds.qd[:, 4] / 0.05) ** 2)                             # a bump at reversals
+    e[:, 5] += 0.15                                                                 # an offset
+    u = unexplained(ds, model.joint_names, e, np.zeros_like(e), selector_lag(ds, opt), ctx.G,
+                    {j: 1.0 for j in model.joint_names})
+    top = {j: (x["structure"][0]["pattern"], x["structure"][0]["variable"]) if x["structure"] else None
+           for j, x in u.items()}
+    print("\n[known residual patterns] " + "; ".join(f"{j}: {[c['text'] for c in x['structure']]}" for j, x in u.items()))
+    assert top == {"j1": ("periodic", "q[j1]"), "j2": ("grows_with", "|tau|"), "j3": None,
+                   "j4": ("trend", "t"), "j5": ("at_reversals", "|qd|"), "j6": ("offset", "1")}, top
+    assert u["j1"]["structure"][0]["periods_per_turn"] == 7
+    assert u["j3"]["above_noise"] is False
+    assert all(c["p_bonferroni"] < ALPHA for x in u.values() for c in x["structure"])
 
 
 # ---------------------------------------------------------------------------

@@ -11,21 +11,26 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
 * located (``where``: the state regions and time windows of :func:`.locate.regions` /
   :func:`.locate.windows` on the held-out residual);
 * described (``structure``): the patterns the tool can state, each with its measure and a
-  significance test, listed only if it passes (p x K < alpha, K = the number of patterns
-  tried on that joint, Bonferroni) and explains at least :data:`MIN_SHARE` of the joint's
-  residual power (or of the variance of its power, for the envelope patterns):
+  significance test, found stepwise (:func:`describe`: the strongest passing pattern is listed and
+  subtracted, the rest tested again). A pattern is listed only if its HAC test (Newey-West,
+  bandwidth >= 1 s and >= the scores' decorrelation lag, F or t with T/L - 1 dof) gives
+  p x K < :data:`ALPHA` (Bonferroni within its family: K = every period x joint angle scanned
+  for ``periodic``, the number of other patterns for the rest), and it removes at least
+  :data:`MIN_SHARE` of the residual power still left and :data:`MIN_TOTAL_SHARE` of the whole
+  (for ``at_reversals``: R² of the regression of r² >= MIN_SHARE):
 
   - ``periodic``: r = a sin(m q_k) + b cos(m q_k) + c, scanned over m = 1..:data:`MAX_PERIODS`
-    periods per turn of every moving joint k (a harmonic regression periodogram; the columns
-    pass the same parallel filter as the torque). Test: HAC Wald test of (a, b) = 0 (Newey-West
-    sandwich, bandwidth >= 1 s, F(2, T/L - 1)); the strongest m per joint angle is reported.
-  - ``grows_with`` |tau|, |qd| or |qdd| of that joint: r² = c0 + c1 |x| with c1 > 0 (one-sided
-    HAC t test); measure: RMS of r where |x| is in its top fifth / RMS where it is in its
-    lower half.
-  - ``trend``: r = c0 + c1 t per recording (HAC t test of c1); measure: the change of the
+    periods per turn of every joint k that moves over >= :data:`MIN_RANGE` (a harmonic-regression
+    periodogram; the columns pass the same parallel filter as the torque); the peak m per
+    joint angle is tested (Wald test of (a, b) = 0).
+  - ``grows_with`` |tau|, |qd| or |qdd| of that joint: r = a x + b |x| sgn(qd) + c |x| + d
+    (gain-like, friction-like and even growth; Wald test of (a, b, c) = 0); measure: RMS of r
+    where |x| is in its top fifth / RMS where it is in its lower half.
+  - ``trend``: r = c1 t + an intercept per recording (t test of c1); measure: the change of the
     residual's mean over the held-out time [N·m].
-  - ``at_reversals``: r² = c0 + c1 [|qd| < 10 % of its 95th percentile] with c1 > 0; measure:
-    lift = (share of residual energy there) / (share of time there).
+  - ``offset``: the residual's mean, with a time slope per recording in the regression.
+  - ``at_reversals``: r² = c0 + c1 [|qd| < 10 % of its 95th percentile], one-sided (c1 > 0);
+    measure: lift = (share of residual energy there) / (share of time there).
 """
 from __future__ import annotations
 
@@ -43,6 +48,8 @@ ABOVE_NOISE = 3.0
 MAX_PERIODS = 100
 #: a pattern must account for at least this share of the residual power to be listed
 MIN_SHARE = 0.05
+#: ... and at least this share of the joint's whole held-out residual power
+MIN_TOTAL_SHARE = 0.01
 #: significance level of the structure tests (Bonferroni over the patterns tried per joint)
 ALPHA = 0.01
 #: a joint whose held-out angle range is below this [rad] is not scanned as a periodic variable
@@ -123,20 +130,28 @@ def periodic_patterns(names: list[str], y: np.ndarray, rows: np.ndarray, min_lag
 
 
 def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray) -> list[dict]:
-    """Growth with |tau_j|, |qd_j|, |qdd_j|; concentration at j's velocity reversals (r: (N,))."""
+    """Growth with |tau_j|, |qd_j|, |qdd_j|; concentration at j's velocity reversals (r: (N,)).
+
+    Growth: r = a x + b |x| sgn(qd_j) + c |x| + d (x = tau_j, qd_j or qdd_j: a gain-like, a
+    friction-like and an even growth), HAC Wald test of (a, b, c) = 0.
+    """
     y = r[rows]
     z = y * y
     out = []
     one = np.ones(len(y))
-    for name, x in (("|tau|", np.abs(tau[rows, j])), ("|qd|", np.abs(ds.qd[rows, j])),
-                    ("|qdd|", np.abs(ds.qdd[rows, j]))):
-        if np.ptp(x) <= 0:
+    sgn = np.sign(ds.qd[rows, j])
+    for name, x in (("|tau|", tau[rows, j]), ("|qd|", ds.qd[rows, j]), ("|qdd|", ds.qdd[rows, j])):
+        ax = np.abs(x)
+        if np.ptp(ax) <= 0:
             continue
-        b, r2, p = _one_sided(np.column_stack([one, x / np.ptp(x)]), z, min_lag)
-        hi, lo = x >= np.percentile(x, 80), x <= np.percentile(x, 50)
+        cols = [x, ax] if name == "|qd|" else [x, ax * sgn, ax]      # |qd| sgn(qd) = qd
+        X = np.column_stack([(c - c.mean()) / np.ptp(ax) for c in cols] + [one])   # centred: the fit is zero-mean
+        k = len(cols)
+        coef, _, p = _hac_wald(X, y, list(range(k)), min_lag)
+        hi, lo = ax >= np.percentile(ax, 80), ax <= np.percentile(ax, 50)
         ratio = math.sqrt(np.mean(z[hi]) / max(np.mean(z[lo]), 1e-30)) if hi.any() and lo.any() else float("nan")
-        out.append({"pattern": "grows_with", "variable": name, "share": r2, "p": p,
-                    "measure": {"rms_ratio_top_fifth_to_lower_half": ratio}})
+        out.append({"pattern": "grows_with", "variable": name, "p": p,
+                    "measure": {"rms_ratio_top_fifth_to_lower_half": ratio}, "fitted": X[:, :k] @ coef[:k]})
     qd = np.abs(ds.qd[rows, j])
     v95 = float(np.percentile(qd, 95))
     if v95 > 1e-3:
@@ -180,14 +195,32 @@ def trend_pattern(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int) -> 
 MAX_PATTERNS = 4
 
 
+def offset_pattern(ds, y: np.ndarray, rows: np.ndarray, min_lag: int) -> dict:
+    """A non-zero mean of the residual: HAC t test of the mean, with a time slope per recording in
+    the regression (so that a drift does not make the test's variance)."""
+    idx = np.flatnonzero(rows)
+    X = [np.ones(len(idx))]
+    for _, sidx in ds.segment_slices(rows):
+        col = np.zeros(len(idx))
+        m = np.isin(idx, sidx)
+        col[m] = ds.t[idx[m]] - ds.t[idx[m]].mean()
+        X.append(col)
+    c, _, p = _hac_wald(np.column_stack(X), y[idx], [0], min_lag)
+    return {"pattern": "offset", "variable": "1", "p": p, "measure": {"mean": float(c[0])},
+            "fitted": np.full(len(idx), float(c[0])), "order": idx}
+
+
 def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray,
              cols: dict) -> list[dict]:
     """The significant patterns of joint j's residual, strongest first.
 
-    Stepwise: the strongest passing pattern is listed and (periodic, trend) removed from the
-    residual before the others are tested again, so that a pattern is listed only if it is
-    significant beyond the ones before it (a strong ripple otherwise makes unrelated harmonics
-    correlate by chance). ``share`` is relative to the joint's whole held-out residual power.
+    Stepwise: the strongest passing pattern is listed and (periodic, trend, offset: the ones with
+    a torque to subtract) removed from the residual before the others are tested again, so that
+    a pattern is listed only if it is significant beyond the ones before it (a strong ripple
+    otherwise makes unrelated harmonics correlate by chance). A subtractive pattern must remove
+    at least :data:`MIN_SHARE` of the power still left (``share_of_remaining``); ``share`` is
+    relative to the joint's whole held-out residual power. For the envelope patterns both are
+    the R² of the regression of r² (the share of the variance of the residual power explained).
     """
     y = r[:, j].copy()
     test_idx = np.flatnonzero(rows)
@@ -198,36 +231,44 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
         tr = trend_pattern(ds, y, rows, j, min_lag)
         if tr is not None:
             cand.append(tr)
-        if K is None:
-            K = sum(c.get("tried", 1) for c in cand)          # every regression looked at
-        scale = float(np.mean(y[rows] ** 2)) / p0
+        cand.append(offset_pattern(ds, y, rows, min_lag))
+        if K is None:                 # Bonferroni per family: periodic (every period x angle), the others
+            K = {"periodic": sum(c.get("tried", 1) for c in cand if c["pattern"] == "periodic"),
+                 "other": sum(1 for c in cand if c["pattern"] != "periodic")}
+        p_cur = float(np.mean(y[rows] ** 2)) or 1e-30
         ok = []
         for c in cand:
-            key = (c["pattern"], c["variable"])
-            c["p_bonferroni"] = min(1.0, c["p"] * K)
-            c["share"] = c["share"] * (scale if c["pattern"] in ("periodic", "trend") else 1.0)
-            if key not in used and c["p_bonferroni"] < ALPHA and c["share"] >= MIN_SHARE:
+            if "fitted" in c:                                  # power removed by subtracting it
+                z = y.copy()
+                z[c.get("order", test_idx)] -= c["fitted"]
+                c["share_of_remaining"] = 1.0 - float(np.mean(z[rows] ** 2)) / p_cur
+                c["share"] = c["share_of_remaining"] * p_cur / p0
+            else:
+                c["share_of_remaining"] = c["share"]
+            c["p_bonferroni"] = min(1.0, c["p"] * K["periodic" if c["pattern"] == "periodic" else "other"])
+            if ((c["pattern"], c["variable"]) not in used and c["p_bonferroni"] < ALPHA
+                    and c["share_of_remaining"] >= MIN_SHARE and c["share"] >= MIN_TOTAL_SHARE):
                 ok.append(c)
         if not ok:
             break
-        best = max(ok, key=lambda c: c["share"])
+        best = max(ok, key=lambda c: c["share_of_remaining"])
         used.add((best["pattern"], best["variable"]))
         fitted = best.pop("fitted", None)
-        if best["pattern"] == "periodic":
-            y[test_idx] -= fitted
-        elif best["pattern"] == "trend":
-            y[best.pop("order")] -= fitted
+        if fitted is not None:
+            y[best.get("order", test_idx)] -= fitted
         best.pop("tried", None)
         best.pop("order", None)
         best["text"] = pattern_text(best)
         out.append(best)
-    return sorted(out, key=lambda c: -c["share"])
+    return out
 
 
 def short_text(c: dict) -> str:
     """The pattern in a few words (for the summary sentence)."""
     if c["pattern"] == "periodic":
         return f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn"
+    if c["pattern"] == "offset":
+        return f"offset by {c['measure']['mean']:+.2g} N·m on average"
     if c["pattern"] == "grows_with":
         return f"growing with {c['variable']}"
     if c["pattern"] == "trend":
@@ -252,6 +293,9 @@ def summary(result: dict) -> str:
     for j in sorted(above, key=lambda j: -un[j]["rmse"]):
         u = un[j]
         what = ", ".join(short_text(c) for c in u["structure"][:2]) or "no pattern the tool can state"
+        amb = [a["text"] for a in result.get("ambiguous", []) if a.get("joint") in (j, None)]
+        if amb:
+            what += f" ({'; '.join(amb)}: not written to the parameter file)"
         parts.append(f"{j}: {u['fraction']:.0%} of the residual power unexplained, {u['rmse']:.2g} N·m held-out "
                      f"RMSE ({u['ratio_to_noise']:.0f} x the noise), {what}")
     return (f"{found}, but {len(above)} joint(s) stay well above the noise (held-out RMSE >= {ABOVE_NOISE:g} x "
@@ -269,6 +313,8 @@ def pattern_text(c: dict) -> str:
                 f"top fifth of {c['variable']} than in its lower half)")
     if c["pattern"] == "trend":
         return f"trending in time ({m['change_over_held_out_time']:+.2g} N·m over the held-out time)"
+    if c["pattern"] == "offset":
+        return f"offset: its mean is {m['mean']:+.2g} N·m ({c['share']:.0%} of the residual power)"
     return (f"concentrated at velocity reversals ({m['lift']:.2g}x the residual energy per unit time "
             f"there, {m['time_fraction']:.0%} of the time)")
 
@@ -303,7 +349,8 @@ def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: 
 
 def rule_text() -> str:
     return (f"a joint is above noise when its held-out RMSE after diagnosis is >= {ABOVE_NOISE:g} x its in-band "
-            f"torque noise; a residual pattern is listed when its HAC test (Newey-West, bandwidth >= 1 s, "
-            f"F or t with T/L - 1 dof) gives p x K < {ALPHA:g} (K = patterns tried on the joint, incl. "
-            f"{MAX_PERIODS} periods per turn of every moving joint's angle) and it accounts for >= "
-            f"{MIN_SHARE:.0%} of the residual power")
+            f"torque noise; a residual pattern (periodic in a joint angle, 1..{MAX_PERIODS} periods per turn; "
+            "growing with |tau|, |qd| or |qdd|; a trend in time; an offset; concentrated at velocity reversals) is "
+            f"listed when its HAC test (Newey-West, bandwidth >= 1 s, F or t with T/L - 1 dof) gives p x K < "
+            f"{ALPHA:g} (Bonferroni within its family) and, found stepwise, it removes >= {MIN_SHARE:.0%} of the "
+            f"residual power still left and >= {MIN_TOTAL_SHARE:.0%} of the whole")
