@@ -14,7 +14,8 @@ held-out gain is accepted by the rule (:data:`RULE`):
     (Bonferroni). The Diebold-Mariano p value of the same comparison is
     reported too; it is not used because its variance is dominated by how the
     size of a real effect varies along the motion, not by noise;
-(c) its parameters are physical (dissipative friction, inertia/mass >= 0, ...);
+(c) its parameters are physical (inertia/mass >= 0, ...) and, for friction, its joint's total
+    friction torque dissipates (:mod:`.acceptance`, rule (c'));
 (d) no joint's held-out RMSE gets worse with it by more than :data:`HARM_FRACTION` of that
     joint's practical floor of (a) (a change too small to count as a gain cannot count as a
     loss either; the report lists every such tolerated worsening with its numbers);
@@ -24,8 +25,11 @@ held-out gain is accepted by the rule (:data:`RULE`):
     Parameters that only shape an effect (Stribeck velocity, payload centre of mass)
     are not tested: zero is a legitimate value for them, or none at all.
 
-Candidates failing (d) or (e) are logged in ``steps`` with the reason; the next
-best one is considered. The final joint refit (:mod:`.findings`) checks (d) and (e)
+(d') nor significantly worse by a HAC Diebold-Mariano test, (f) it is stable over contiguous
+    held-out blocks (:mod:`.acceptance`).
+
+Candidates failing (c'), (d), (d'), (e) or (f) are logged in ``steps`` with the reason; the next
+best one is considered. The final joint refit (:mod:`.findings`) checks (c'), (d), (d') and (e)
 again and drops a finding that fails them there.
 
 Ambiguity: another candidate that also passes, whose fitted torque correlates
@@ -43,7 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .acceptance import dissipation_problem, harm_problem, stability_problem
+from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_problem, stability_problem
 from .fitting import Fit, Term, fit_candidate, solve, weighted_sse  # noqa: F401  (re-exported)
 from .library import NESTED, Candidate, Context
 from .signals import Options
@@ -57,11 +61,16 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
         "(b) the one-sided Harvey-Leybourne-Newbold forecast-encompassing test (held-out residual before "
         "regressed on the candidate's held-out prediction; Newey-West HAC variance, bandwidth >= {hac:g} s "
         "and >= the decorrelation lag; Student-t with T/L-1 dof) gives p x K < {alpha:g}, K = number of "
-        "candidates tried in that step (Bonferroni), (c) its parameters are physical, (d) no joint's held-out "
+        "candidates tried in that step (Bonferroni), (c) its parameters are physical and, for friction, the joint's "
+        "total friction torque with it dissipates (mean(tau_f·qd) > 0 and >= {diss:.0%} of mean|tau_f·qd|), "
+        "(d) no joint's held-out "
         "RMSE gets worse with it by more than {harm:g} x that joint's practical floor of (a) (the report lists "
-        "any smaller worsening it tolerates) and (e) the 95% HAC confidence interval of its magnitude (the fitted change of "
+        "any smaller worsening it tolerates) nor significantly (one-sided HAC Diebold-Mariano p < {alpha:g}, every "
+        "joint for an arm-wide effect), (f) it is stable: it lowers the held-out loss in each of {blocks} contiguous "
+        "held-out blocks and no other passing, dissipative candidate on the same joints that is a different "
+        "explanation (|r| < {corr:g}) explains more in most blocks, and (e) the 95% HAC confidence interval of its magnitude (the fitted change of "
         "a linear effect, a ripple's largest harmonic amplitude, a payload's mass, a delay) excludes zero; "
-        "repeat until none passes. The final joint refit of all accepted effects checks (d) and (e) again and "
+        "repeat until none passes. The final joint refit of all accepted effects checks (c), (d) and (e) again and "
         "drops an effect that fails them there. Two passing candidates are ambiguous when their held-out torques correlate with |r| >= {corr:g} "
         "and the better one carries no significant held-out information the other lacks (encompassing "
         "p >= {alpha:g}); a candidate with fewer parameters that the other reproduces on this data (e.g. "
@@ -73,7 +82,7 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
 HARM_FRACTION = 0.1
 
 def rule_text(opt: Options) -> str:
-    return RULE.format(harm=HARM_FRACTION, rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
+    return RULE.format(diss=MIN_DISSIPATION, blocks=N_BLOCKS, harm=HARM_FRACTION, rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
                        corr=opt.ambiguity_corr, nf=opt.noise_floor)
 
 

@@ -6,8 +6,8 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
   nominal residual power the diagnosis left unexplained, clipped to 0..1);
 * compared with the noise floor the tool estimates (``Dataset.noise``, the in-band torque
   noise): ``above_noise`` when rmse >= :data:`ABOVE_NOISE` x that noise, i.e. the residual
-  power is at least 9 x the noise power (a residual at the noise level has ratio ~1; on
-  the noise-only plant recordings of the tests it is 1.0-1.1);
+  power is at least 9 x the noise power (on the noise-only plant recording of the tests the
+  ratio is 0.99-1.71 per joint);
 * located (``where``: the state regions and time windows of :func:`.locate.regions` /
   :func:`.locate.windows` on the held-out residual);
 * described (``structure``): the patterns the tool can state, each with its measure and a
