@@ -67,8 +67,8 @@ def final_model(sel: Selection, selector: Selector) -> Final:
 
 
 def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict], w) -> tuple[int, str] | None:
-    """Rules (d) and (e) of the selection on the final joint refit: the failing term that explains
-    least (its index and why), or None when every term passes."""
+    """Rules (c), (c'), (d), (d') and (e) of the selection on the final joint refit: the failing term
+    that explains least (its index and why), or None when every term passes."""
     e, n, names = selector.e, selector.ctx.n, selector.ctx.names
     J = np.arange(n)
     fails = []
@@ -79,7 +79,10 @@ def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict]
         wi = [selector.rmse(fit.pred, j) for j in range(n)]
         worse = [f"{names[j]} {wo[j]:.4g} → {wi[j]:.4g} N·m (tolerance {selector.harm_tolerance(j):.2g})"
                  for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
+        physical = t.cand.physical(fit.term_params(k))
         why = (f"in the final refit it makes the held-out RMSE worse: {', '.join(worse)}" if worse
+               else "in the final refit its parameters are not physical: " + ", ".join(
+                   f"{a} = {b}" for a, b in fit.term_params(k).items()) if not physical
                else dissipation_problem(selector.ctx, fit, t.cand)
                or harm_problem(selector, pred_wo, fit.pred, selector.opt.alpha)
                or magnitude_problem(t.cand, fit.term_params(k), unc[k]))

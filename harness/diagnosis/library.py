@@ -317,7 +317,8 @@ class Scale(Candidate):
         return {"scale": self.existing()["scale"] + float(lin[0])}
 
     def physical(self, p):
-        return p["scale"] > 0.0
+        lo, hi = fx.EFFECTS[self.effect].bounds.get("scale", (0.0, np.inf))     # what the file format accepts
+        return lo <= p["scale"] <= hi and p["scale"] > 0.0
 
     def variable(self):
         return f"model torque [{self.joint_name}] [N·m]", self.ctx.tau_model[:, self.joint]
