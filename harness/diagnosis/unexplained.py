@@ -25,7 +25,7 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
     joint angle is tested (Wald test of (a, b) = 0).
   - ``grows_with`` |tau|, |qd| or |qdd| of that joint: r = a x + b |x| sgn(qd) + c |x| + d
     (gain-like, friction-like and even growth; Wald test of (a, b, c) = 0); measure: RMS of r
-    where |x| is in its top fifth / RMS where it is in its lower half.
+    where |x| is in its top fifth / RMS where it is in its lower half, which must be >= :data:`MIN_GROWTH`.
   - ``trend``: r = c1 t + an intercept per recording (t test of c1); measure: the change of the
     residual's mean over the held-out time [N·m].
   - ``offset``: the residual's mean, with a time slope per recording in the regression.
@@ -50,6 +50,8 @@ MAX_PERIODS = 100
 MIN_SHARE = 0.05
 #: ... and at least this share of the joint's whole held-out residual power
 MIN_TOTAL_SHARE = 0.01
+#: "growing with |x|" also needs the residual's RMS in the top fifth of |x| >= this x its RMS in the lower half
+MIN_GROWTH = 1.2
 #: significance level of the structure tests (Bonferroni over the patterns tried per joint)
 ALPHA = 0.01
 #: a joint whose held-out angle range is below this [rad] is not scanned as a periodic variable
@@ -246,6 +248,8 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
             else:
                 c["share_of_remaining"] = c["share"]
             c["p_bonferroni"] = min(1.0, c["p"] * K["periodic" if c["pattern"] == "periodic" else "other"])
+            if c["pattern"] == "grows_with" and not c["measure"]["rms_ratio_top_fifth_to_lower_half"] >= MIN_GROWTH:
+                continue              # a dependence on x whose size does not grow with |x| is not "growing"
             if ((c["pattern"], c["variable"]) not in used and c["p_bonferroni"] < ALPHA
                     and c["share_of_remaining"] >= MIN_SHARE and c["share"] >= MIN_TOTAL_SHARE):
                 ok.append(c)
@@ -350,7 +354,8 @@ def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: 
 def rule_text() -> str:
     return (f"a joint is above noise when its held-out RMSE after diagnosis is >= {ABOVE_NOISE:g} x its in-band "
             f"torque noise; a residual pattern (periodic in a joint angle, 1..{MAX_PERIODS} periods per turn; "
-            "growing with |tau|, |qd| or |qdd|; a trend in time; an offset; concentrated at velocity reversals) is "
+            f"growing with |tau|, |qd| or |qdd| (RMS >= {MIN_GROWTH:g} x larger in the top fifth); a trend in "
+            "time; an offset; concentrated at velocity reversals) is "
             f"listed when its HAC test (Newey-West, bandwidth >= 1 s, F or t with T/L - 1 dof) gives p x K < "
             f"{ALPHA:g} (Bonferroni within its family) and, found stepwise, it removes >= {MIN_SHARE:.0%} of the "
             f"residual power still left and >= {MIN_TOTAL_SHARE:.0%} of the whole")
