@@ -19,9 +19,9 @@ COMBOS = {
         ("torque_offset", "j2", {"offset": 0.5}, {"offset": 0.5}),
         ("payload", None, {"mass": 1.5, "com": [0.0, 0.0, 0.05]}, {"mass": 1.5}),
         ("rotor_inertia", "j4", {"inertia": 0.1924875 + 0.3}, {"change_inertia": 0.3})],
-    "offset_ripple_stribeck": [
+    "offset_viscous_stribeck": [
         ("torque_offset", "j3", {"offset": 0.4}, {"offset": 0.4}),
-        ("position_ripple", "j4", {"b1": 0.0, "b2": 0.0, "b3": 1.0, "b4": 0.0}, {"b3": 1.0}),
+        ("viscous_friction", "j4", {"fv": 1.0}, {"fv": 1.0}),
         ("stribeck_friction", "j1", {"fs_minus_fc": 1.0, "vs": 0.1}, {"fs_minus_fc": 1.0})],
     "load_drift_offset": [
         ("load_dependent_friction", "j2", {"mu": 0.05}, {"mu": 0.05}),

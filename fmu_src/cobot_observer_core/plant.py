@@ -7,9 +7,10 @@ Friction is the sum of the file's basis laws (coulomb, viscous, Stribeck,
 eq. 17, ...: ``ArmModel.friction_torque``, blended across zero velocity) and
 its plant-only stick-slip laws (``lugre_friction``: ``ArmModel.plant_only_friction``,
 :mod:`.stick_slip`), which have a bristle state, really stick and never go
-through a zero-velocity band, and the laws of the drive torque and of time
+through a zero-velocity band, the laws of the drive torque and of time
 (``load_dependent_friction``, ``friction_drift``: ``ArmModel.signal_friction``, see
-:meth:`Plant._friction_law`).
+:meth:`Plant._friction_law`) and plant-only cogging (``cogging_torque``), added to
+the friction torque.
 The controller is computed torque on the nominal rigid-body model
 (pinocchio, rotor inertia included, friction unknown to it):
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from .dart_arm import DartArm
 from .model import ArmModel
+from .effects import CoggingTorque, StickSlipFriction
 from .stick_slip import StickSlip
 
 # trajectory kinds
@@ -184,8 +186,12 @@ class Plant:
         n = self.n = model.n
         self.friction_on = friction
         self.tau_d, self.t = np.zeros(n), 0.0          # read by the friction law (set before the arm)
+        stick_terms = [[(spec, v) for spec, v in ts if isinstance(spec, StickSlipFriction)]
+                       for ts in model.plant_only_friction] or [[] for _ in range(n)]
+        self._cogging = [(j, spec, v) for j, ts in enumerate(model.plant_only_friction)
+                         for spec, v in ts if isinstance(spec, CoggingTorque)] if friction else []
         fric = self._friction_law() if friction else None
-        stick = StickSlip(model.plant_only_friction) if friction and model.has_plant_only_effects() else None
+        stick = StickSlip(stick_terms) if friction and any(stick_terms) else None
         self.arm = DartArm(model.urdf_path, gravity=gravity,
                            rotor_inertia=model.rotor_inertia if rotor_inertia else np.zeros(n),
                            friction=fric, internal_dt=internal_dt, joint_names=model.joint_names,
@@ -227,13 +233,17 @@ class Plant:
         the step, so there is no algebraic loop with the friction) and the simulation time ``t``
         (the recording's time: it starts at 0 with the plant)."""
         m = self.model
-        basis, signal = any(m.friction_terms), m.has_signal_friction()
-        if not signal:
-            return (lambda q, qd: m.friction_torque(q, qd)) if basis else None
+        basis, signal, cogging = any(m.friction_terms), m.has_signal_friction(), self._cogging
+        if not (basis or signal or cogging):
+            return None
 
         def law(q, qd):
-            tf = m.signal_friction_torque(self.t, qd, self.tau_d)
-            return tf + m.friction_torque(q, qd) if basis else tf
+            tau = np.array(m.friction_torque(q, qd), dtype=float) if basis else np.zeros(np.shape(qd))
+            if signal:
+                tau = tau + m.signal_friction_torque(self.t, qd, self.tau_d)
+            for j, spec, v in cogging:          # plant-only position-periodic torque (cogging)
+                tau[..., j] = tau[..., j] + spec.position_torque(q[..., j], v)
+            return tau
         return law
 
     def reset_state(self, q0=None):

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from cobot_observer_core import effects as fx
 
+from .acceptance import dissipation, dissipation_problem, harm_p, harm_problem
 from .library import Context
 from .locate import regions, windows
 from .report import sentence
@@ -56,7 +57,8 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         f["also_consistent_with"] = sel.alternatives.get(t.cand.key, [])
         f["worse_within_tolerance"] = [
             {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
-             "tolerance": selector.harm_tolerance(j)}
+             "tolerance": selector.harm_tolerance(j),
+             "p_worse": harm_p(e, pred_wo, fit.pred, selector.test_rows, j, selector.min_lag)}
             # rises below 1e-9 relative are floating-point round-off of the joint refit, not changes
             for j in range(n) if selector.rmse(fit.pred, j) > selector.rmse(pred_wo, j) * (1 + 1e-9)]
         findings.append(f)
@@ -65,8 +67,8 @@ def final_model(sel: Selection, selector: Selector) -> Final:
 
 
 def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict], w) -> tuple[int, str] | None:
-    """Rules (d) and (e) of the selection on the final joint refit: the failing term that explains
-    least (its index and why), or None when every term passes."""
+    """Rules (c), (c'), (d), (d') and (e) of the selection on the final joint refit: the failing term
+    that explains least (its index and why), or None when every term passes."""
     e, n, names = selector.e, selector.ctx.n, selector.ctx.names
     J = np.arange(n)
     fails = []
@@ -77,8 +79,13 @@ def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict]
         wi = [selector.rmse(fit.pred, j) for j in range(n)]
         worse = [f"{names[j]} {wo[j]:.4g} → {wi[j]:.4g} N·m (tolerance {selector.harm_tolerance(j):.2g})"
                  for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
+        physical = t.cand.physical(fit.term_params(k))
         why = (f"in the final refit it makes the held-out RMSE worse: {', '.join(worse)}" if worse
-               else magnitude_problem(t.cand, fit.term_params(k), unc[k]))
+               else "in the final refit its parameters are not physical: " + ", ".join(
+                   f"{a} = {b}" for a, b in fit.term_params(k).items()) if not physical
+               else dissipation_problem(selector.ctx, fit, t.cand)
+               or harm_problem(selector, pred_wo, fit.pred, selector.opt.alpha)
+               or magnitude_problem(t.cand, fit.term_params(k), unc[k]))
         if why is not None:
             fails.append((sum(a * a - b * b for a, b in zip(wo, wi)), k, why))
     if not fails:
@@ -114,6 +121,9 @@ def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, 
          "explanation": "", "torque_explained": explained,
          "explained_fraction": share, "derived": derived, "previous": cand.existing() or None,
          "key": cand.key}
+    if fx.EFFECTS[cand.effect].kind == "friction" and cand.joint is not None:
+        P, D = dissipation(ctx, fit, cand.joint)      # rule (c'): the joint's total friction, with it
+        f["dissipation"] = {"joint": cand.joint_name, "mean_power": P, "dissipated_share": D}
     f["explanation"] = sentence(f)
     return f
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from .selection import Term, fit_candidate, solve, weighted_sse
+from .fitting import Term, fit_candidate, solve, weighted_sse
 
 #: how many of a step's best-ranked trials are profiled (the rest keep their plain score)
 TOP = 6

@@ -14,7 +14,8 @@ held-out gain is accepted by the rule (:data:`RULE`):
     (Bonferroni). The Diebold-Mariano p value of the same comparison is
     reported too; it is not used because its variance is dominated by how the
     size of a real effect varies along the motion, not by noise;
-(c) its parameters are physical (dissipative friction, inertia/mass >= 0, ...);
+(c) its parameters are physical (inertia/mass >= 0, ...) and, for friction, its joint's total
+    friction torque dissipates (:mod:`.acceptance`, rule (c'));
 (d) no joint's held-out RMSE gets worse with it by more than :data:`HARM_FRACTION` of that
     joint's practical floor of (a) (a change too small to count as a gain cannot count as a
     loss either; the report lists every such tolerated worsening with its numbers);
@@ -24,8 +25,11 @@ held-out gain is accepted by the rule (:data:`RULE`):
     Parameters that only shape an effect (Stribeck velocity, payload centre of mass)
     are not tested: zero is a legitimate value for them, or none at all.
 
-Candidates failing (d) or (e) are logged in ``steps`` with the reason; the next
-best one is considered. The final joint refit (:mod:`.findings`) checks (d) and (e)
+(d') nor significantly worse by a HAC Diebold-Mariano test, (f) it is stable over contiguous
+    held-out blocks (:mod:`.acceptance`).
+
+Candidates failing (c'), (d), (d'), (e) or (f) are logged in ``steps`` with the reason; the next
+best one is considered. The final joint refit (:mod:`.findings`) checks (c'), (d), (d') and (e)
 again and drops a finding that fails them there.
 
 Ambiguity: another candidate that also passes, whose fitted torque correlates
@@ -39,17 +43,17 @@ nuisance term for the later steps, and not written to the parameter file.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from cobot_observer_core import effects as fx
-from scipy.optimize import least_squares, minimize_scalar
 
-from .library import NESTED, Candidate, Context, Payload, point_mass_params
+from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_problem, stability_problem
+from .profile import TOP, adopt, rerank
+from .fitting import Fit, Term, fit_candidate, solve, weighted_sse  # noqa: F401  (re-exported)
+from .library import NESTED, Candidate, Context
 from .signals import Options
-from .stats import dm_test, encompassing, sandwich, weighted_corr
-
+from .stats import dm_test, encompassing, weighted_corr
+from .uncertainty import Z95, magnitude_problem, magnitudes, uncertainty  # noqa: F401  (re-exported)
 RULE = ("greedy forward selection on held-out data: at each step every remaining candidate is fitted (with the "
         "effects accepted so far) on the fit data and scored on the held-out data; the one with the largest "
         "noise-weighted held-out gain is accepted if (a) on one of its joints the held-out RMSE drops by "
@@ -58,11 +62,16 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
         "(b) the one-sided Harvey-Leybourne-Newbold forecast-encompassing test (held-out residual before "
         "regressed on the candidate's held-out prediction; Newey-West HAC variance, bandwidth >= {hac:g} s "
         "and >= the decorrelation lag; Student-t with T/L-1 dof) gives p x K < {alpha:g}, K = number of "
-        "candidates tried in that step (Bonferroni), (c) its parameters are physical, (d) no joint's held-out "
+        "candidates tried in that step (Bonferroni), (c) its parameters are physical and, for friction, the joint's "
+        "total friction torque with it dissipates (mean(tau_f·qd) > 0 and >= {diss:.0%} of mean|tau_f·qd|), "
+        "(d) no joint's held-out "
         "RMSE gets worse with it by more than {harm:g} x that joint's practical floor of (a) (the report lists "
-        "any smaller worsening it tolerates) and (e) the 95% HAC confidence interval of its magnitude (the fitted change of "
+        "any smaller worsening it tolerates) nor significantly (one-sided HAC Diebold-Mariano p < {alpha:g}, every "
+        "joint for an arm-wide effect), (f) it is stable: it lowers the held-out loss in each of {blocks} contiguous "
+        "held-out blocks and no other passing, dissipative candidate on the same joints that is a different "
+        "explanation (|r| < {corr:g}) explains more in most blocks, and (e) the 95% HAC confidence interval of its magnitude (the fitted change of "
         "a linear effect, a ripple's largest harmonic amplitude, a payload's mass, a delay) excludes zero; "
-        "repeat until none passes. The final joint refit of all accepted effects checks (d) and (e) again and "
+        "repeat until none passes. The final joint refit of all accepted effects checks (c), (d) and (e) again and "
         "drops an effect that fails them there. Two passing candidates are ambiguous when their held-out torques correlate with |r| >= {corr:g} "
         "and the better one carries no significant held-out information the other lacks (encompassing "
         "p >= {alpha:g}); a candidate with fewer parameters that the other reproduces on this data (e.g. "
@@ -76,213 +85,10 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
 #: max(min_gain, noise_floor * noise): below it the change is not resolved by the data
 HARM_FRACTION = 0.1
 
-#: z of the two-sided 95 % interval used by rule (e)
-Z95 = 1.96
-
-
-def magnitudes(cand: Candidate, p: dict, unc: dict) -> list[tuple[str, float, float]]:
-    """Rule (e)'s tested quantities of a fitted candidate: (name, size, std).
-
-    size is measured from the candidate's null (what the model has without it): for a
-    linear effect the fitted change (the parameters at zero change are its null), for a
-    ripple the largest harmonic amplitude of the change, for a payload its mass, for a
-    delay the delay. Shape parameters (Stribeck velocity, centre of mass) are not tested.
-    """
-    spec = fx.EFFECTS[cand.effect]
-    if cand.lin_names:
-        lin0 = np.zeros(len(cand.lin_names))
-        nl_now = _nl_of(cand, p)
-        p0 = cand.parameters(lin0, nl_now)
-        p1 = cand.parameters(lin0 + 1.0, nl_now)
-        keys = [k for k in p0 if not isinstance(p0[k], list) and p1[k] != p0[k]]
-        change = {k: float(p[k]) - float(p0[k]) for k in keys}
-    else:
-        keys = [k for k, v in p.items() if not isinstance(v, list)][:1]
-        change = {k: float(p[k]) for k in keys}
-    cov = unc.get("_cov")
-    amps = spec.diagnosis.amplitudes if spec.diagnosis is not None else ()
-    if amps and cov is not None:
-        ck, C, _ = cov
-        idx = {k: i for i, k in enumerate(ck)}
-        out = []
-        for name, (a, b) in amps:
-            if a in change and b in change and a in idx and b in idx:
-                x, y = change[a], change[b]
-                A = math.hypot(x, y)
-                g = np.zeros(len(ck))
-                if A > 0:
-                    g[idx[a]], g[idx[b]] = x / A, y / A
-                out.append((name, A, float(math.sqrt(max(0.0, g @ C @ g)))))
-        return [max(out, key=lambda m: m[1] - Z95 * m[2])] if out else []
-    return [(k, change[k], float(unc.get(k, float("nan")))) for k in keys]
-
-
-def _nl_of(cand: Candidate, p: dict) -> np.ndarray:
-    """The nonlinear parameters of a candidate as fitted (those named in its parameter entry)."""
-    vals = []
-    for name in cand.nl_names:
-        if name in p and not isinstance(p[name], list):
-            vals.append(float(p[name]))
-    return np.array(vals) if len(vals) == len(cand.nl_names) else np.zeros(len(cand.nl_names))
-
-
-def magnitude_problem(cand: Candidate, p: dict, unc: dict) -> str | None:
-    """None when every tested magnitude's 95 % interval excludes zero (rule (e)), else the reason."""
-    for name, size, std in magnitudes(cand, p, unc):
-        if not math.isfinite(std):
-            return f"{name}: no confidence interval (its standard error is not finite)"
-        if abs(size) <= Z95 * std:
-            return (f"{name}: the 95% interval {size - Z95 * std:.3g} .. {size + Z95 * std:.3g} "
-                    f"includes zero (the fitted size is not resolved by the data)")
-    return None
-
-
 def rule_text(opt: Options) -> str:
-    from .profile import TOP
-    return RULE.format(top=TOP, harm=HARM_FRACTION, rel=opt.min_rel_gain, abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
+    return RULE.format(top=TOP, diss=MIN_DISSIPATION, blocks=N_BLOCKS, harm=HARM_FRACTION, rel=opt.min_rel_gain,
+                       abs=opt.min_gain, hac=opt.hac_min_window, alpha=opt.alpha,
                        corr=opt.ambiguity_corr, nf=opt.noise_floor)
-
-
-@dataclass
-class Term:
-    cand: Candidate
-    nl: np.ndarray
-
-
-@dataclass
-class Fit:
-    terms: list[Term]
-    theta: list[np.ndarray]        # linear parameters per term
-    pred: np.ndarray               # (N, n) predicted torque change of all terms
-    contrib: list[np.ndarray]      # (N, n) per term
-    joints: np.ndarray             # joints the fit was made on
-
-    def term_params(self, k: int) -> dict:
-        t = self.terms[k]
-        return t.cand.parameters(self.theta[k], t.nl)
-
-    def physical(self) -> bool:
-        return all(t.cand.physical(self.term_params(k)) for k, t in enumerate(self.terms))
-
-
-def solve(terms: list[Term], e: np.ndarray, w: np.ndarray, rows: np.ndarray, J: np.ndarray) -> Fit:
-    """Weighted least squares of all terms' linear parameters on joints J (nonlinear ones fixed).
-
-    Normal equations of the column-scaled system, solved with a rank-revealing
-    lstsq (near-collinear columns get the minimum-norm solution instead of blowing up).
-    """
-    N, n = e.shape
-    bases, cols = [], []
-    base = np.zeros((N, len(J)))
-    for t in terms:
-        b, C = t.cand.design(t.nl)
-        b = None if b is None else b[:, J]
-        bases.append(b)
-        cols.append(C[:, J, :])
-        if b is not None:
-            base += b
-    p = [C.shape[2] for C in cols]
-    theta_all = np.zeros(sum(p))
-    if sum(p):
-        A = np.concatenate(cols, axis=2)[rows] * w[J][None, :, None]
-        A = A.reshape(-1, A.shape[2])
-        y = ((e[rows][:, J] - base[rows]) * w[J][None, :]).reshape(-1)
-        scale = np.sqrt(np.einsum("ij,ij->j", A, A))
-        scale[scale == 0] = 1.0
-        A /= scale
-        theta_all = np.linalg.lstsq(A.T @ A, A.T @ y, rcond=1e-10)[0] / scale
-    pred = np.zeros((N, n))
-    theta, contrib, k = [], [], 0
-    for b, C, m in zip(bases, cols, p):
-        th = theta_all[k:k + m]
-        k += m
-        c = np.zeros((N, n))
-        if b is not None:
-            c[:, J] += b
-        if m:
-            c[:, J] += C @ th
-        pred += c
-        theta.append(th)
-        contrib.append(c)
-    return Fit(terms, theta, pred, contrib, J)
-
-
-def weighted_sse(fit: Fit, e, w, rows) -> float:
-    J = fit.joints
-    r = (e - fit.pred)[rows][:, J] * w[J]
-    return float(np.sum(r * r))
-
-
-def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur=None) -> Fit:
-    """Fit cand with the accepted terms; its nonlinear parameters by grid + refine.
-
-    A candidate with only nonlinear parameters (payload, delay) is profiled on the
-    current residual ``e - pred_cur`` (cheap), then refitted jointly with the
-    accepted terms at the optimum.
-    """
-    if not cand.nl_names:
-        return solve(accepted + [Term(cand, np.zeros(0))], e, w, rows, J)
-    if not cand.lin_names:
-        if pred_cur is None:
-            pred_cur = solve(accepted, e, w, rows, J).pred if accepted else np.zeros_like(e)
-        r = (e - pred_cur)[rows][:, J]
-
-        def cost_fixed(nl) -> float:
-            b, _ = cand.design(np.atleast_1d(nl))
-            x = (r - b[rows][:, J]) * w[J]
-            return float(np.sum(x * x))
-        if isinstance(cand, Payload):
-            best = _refine_payload(cand, r, w[J], rows, J)
-        else:
-            best = _grid_refine(cand, cost_fixed)
-        return solve(accepted + [Term(cand, np.atleast_1d(best))], e, w, rows, J)
-
-    def cost(x: float) -> float:
-        return weighted_sse(solve(accepted + [Term(cand, np.array([x]))], e, w, rows, J), e, w, rows)
-    return solve(accepted + [Term(cand, np.array([_grid_refine(cand, cost)]))], e, w, rows, J)
-
-
-def _grid_refine(cand: Candidate, cost) -> float:
-    """One nonlinear parameter: grid, then a bounded scalar search between the best grid neighbours."""
-    vals = np.array([g[0] for g in cand.nl_grid()])
-    costs = np.array([cost(v) for v in vals])
-    i = int(np.argmin(costs))
-    lo, hi = vals[max(0, i - 1)], vals[min(len(vals) - 1, i + 1)]
-    best = float(vals[i])
-    if hi > lo:
-        log = lo > 0
-        f = (lambda u: cost(math.exp(u))) if log else cost
-        a, b = (math.log(lo), math.log(hi)) if log else (lo, hi)
-        res = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 1e-4 * abs(b - a) + 1e-12})
-        x = math.exp(res.x) if log else float(res.x)
-        if res.fun < costs[i]:
-            best = x
-    return best
-
-
-def _refine_payload(cand: Payload, r: np.ndarray, w: np.ndarray, rows, J) -> np.ndarray:
-    """Start from the linear (m, m c) fit, refine (m, c) with the point mass's full inertia."""
-    Y = cand.ctx.payload_Y()[rows][:, J, :]
-    pi0 = cand._pi0()
-    A = (Y[:, :, :4] * w[None, :, None]).reshape(-1, 4)
-    y = ((r + Y @ pi0) * w[None, :]).reshape(-1)
-    th = np.linalg.lstsq(A, y, rcond=None)[0]          # (m, m c) total, inertia about the origin neglected
-    m0 = float(th[0])
-    com = th[1:4] / m0 if m0 > 1e-3 else np.zeros(3)
-    x0 = np.concatenate([[max(m0, 1e-2)], np.clip(com, -1.9, 1.9)])
-    Yw = Y * w[None, :, None]
-    rw = ((r + Y @ pi0) * w[None, :])
-
-    def resid(x):
-        return (rw - Yw @ point_mass_params(x[0], x[1:4])).reshape(-1)
-    lb = [b[0] for b in cand.nl_bounds]
-    ub = [b[1] for b in cand.nl_bounds]
-    try:
-        res = least_squares(resid, x0, bounds=(lb, ub), x_scale=[max(1.0, abs(x0[0])), 0.1, 0.1, 0.1],
-                            max_nfev=100)
-        return res.x
-    except ValueError:
-        return x0
 
 
 @dataclass
@@ -378,6 +184,7 @@ class Selector:
         fit.pred = new
         tr = Trial(cand, fit, before, after, float(d.mean()), d, stat, p, p_dm, floor_ok, fit.physical())
         tr.r0, tr.r1, tr.J = r0, r1, J
+        tr.pred_before = pred_cur          # what the trial is compared with (rule (d'))
         return tr
 
     def reweigh(self, tr: Trial, w: np.ndarray) -> Trial:
@@ -400,8 +207,12 @@ class Selector:
         A profiled trial (:mod:`.profile`) also moves the arm-wide terms it was refitted with; what
         that does to the other joints is the re-estimate of a term already accepted, judged with
         every term in place by the final refit's check, so here only the candidate's joints count."""
-        joints = tr.cand.joints if hasattr(tr, "profiled_nl") else range(self.ctx.n)
-        return [int(j) for j in joints if tr.rmse_after[j] > tr.rmse_before[j] + self.harm_tolerance(j)]
+        return [int(j) for j in self.harm_joints(tr)
+                if tr.rmse_after[j] > tr.rmse_before[j] + self.harm_tolerance(j)]
+
+    def harm_joints(self, tr: "Trial"):
+        """The joints rules (d) and (d') judge a trial on (all, or a profiled trial's own)."""
+        return tr.cand.joints if hasattr(tr, "profiled_nl") else range(self.ctx.n)
 
     def interval_problem(self, tr: "Trial", w: np.ndarray) -> str | None:
         """Rule (e) on the trial's fit: None when its magnitude is resolved, else why not."""
@@ -409,8 +220,27 @@ class Selector:
         k = len(tr.fit.terms) - 1
         return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
 
+    def problem(self, t: "Trial", ok: list["Trial"], pred: np.ndarray, w: np.ndarray) -> str | None:
+        """Why a passing trial may not be accepted (rules (c'), (d), (d'), (f), (e)), or None."""
+        worse = self.worse_joints(t)
+        if worse:
+            return "makes the held-out RMSE worse: " + ", ".join(
+                f"{self.ctx.names[j]} {t.rmse_before[j]:.4g} → {t.rmse_after[j]:.4g} N·m" for j in worse)
+        rivals = [o for o in ok if self.rival(t, o) and dissipation_problem(self.ctx, o.fit, o.cand) is None]
+        return (dissipation_problem(self.ctx, t.fit, t.cand)
+                or harm_problem(self, t.pred_before, t.fit.pred, self.opt.alpha, self.harm_joints(t))
+                or stability_problem(t, rivals) or self.interval_problem(t, w))
+
+    def rival(self, t: "Trial", o: "Trial") -> bool:
+        """Another passing candidate on the same joints that is a different explanation (|corr| below the
+        ambiguity threshold: look-alikes are the ambiguity rule's business). Non-dissipative friction is no
+        rival (it cannot be accepted)."""
+        if o is t or list(o.J) != list(t.J):
+            return False
+        te = self.test_rows
+        return abs(weighted_corr(t.contrib[te], o.contrib[te])) < self.opt.ambiguity_corr
+
     def run(self, progress=None, label: str = "diagnose") -> Selection:
-        from .profile import adopt, rerank          # profile builds on this module's fits
         opt, n = self.opt, self.ctx.n
         sel = Selection()
         model: list[Term] = []          # accepted + nuisance
@@ -437,11 +267,8 @@ class Selector:
             K = max(1, len(trials))
             ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
             rejected = []
-            for t in sorted(ok, key=lambda t: -t.gain):     # rules (d) and (e), best first
-                worse = self.worse_joints(t)
-                why = ("makes the held-out RMSE worse: " + ", ".join(
-                    f"{self.ctx.names[j]} {t.rmse_before[j]:.4g} → {t.rmse_after[j]:.4g} N·m" for j in worse)
-                       if worse else self.interval_problem(t, w))
+            for t in sorted(ok, key=lambda t: -t.gain):     # rules (c'), (d), (d'), (e), (f), best first
+                why = self.problem(t, ok, pred, w)
                 if why is None:
                     break
                 rejected.append({"candidate": t.cand.key, "reason": why})
@@ -456,7 +283,7 @@ class Selector:
                 break
             best0 = max(ok, key=lambda t: t.gain)
             best, alts = self.indistinguishable(best0, ok)
-            if best is not best0 and not alts and (self.worse_joints(best) or self.interval_problem(best, w)):
+            if best is not best0 and not alts and self.problem(best, ok, pred, w):
                 best = best0          # the simpler look-alike fails (d)/(e): keep the checked one
             if alts:
                 sel.ambiguous.append(self.ambiguity_entry(best, alts))
@@ -557,70 +384,3 @@ class Selector:
                 "correlation": [getattr(a, "corr", None) for a in alts],
                 "p_best_better": [getattr(a, "p_vs_best", None) for a in alts],
                 "separating_motion": separating_motion(best.cand, [a.cand for a in alts])}
-
-
-# ---------------------------------------------------------------------------
-# the final model: joint refit, uncertainty, leave-one-out contributions
-# ---------------------------------------------------------------------------
-def _flat(p: dict) -> tuple[list[str], np.ndarray]:
-    keys, vals = [], []
-    for k, v in p.items():
-        if isinstance(v, list):
-            for i, x in enumerate(v):
-                keys.append(f"{k}[{i}]")
-                vals.append(x)
-        else:
-            keys.append(k)
-            vals.append(v)
-    return keys, np.array(vals, dtype=float)
-
-
-def _term_pred(cand: Candidate, nl: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    b, C = cand.design(nl)
-    return (0.0 if b is None else b) + (C @ theta if C.shape[2] else 0.0)
-
-
-def uncertainty(fit: Fit, e, w, rows, min_lag: int) -> list[dict]:
-    """Per term: {parameter: std} from the HAC sandwich over all parameters (delta method)."""
-    N, n = e.shape
-    cols, index = [], []
-    for k, t in enumerate(fit.terms):
-        _, C = t.cand.design(t.nl)
-        for i in range(C.shape[2]):
-            cols.append(C[:, :, i])
-            index.append((k, "lin", i))
-        for i in range(len(t.nl)):
-            h = 1e-4 * max(abs(t.nl[i]), 1e-2)
-            hi, lo = t.nl.copy(), t.nl.copy()
-            hi[i] += h
-            lo[i] = max(lo[i] - h, t.cand.nl_bounds[i][0]) if t.cand.nl_bounds else lo[i] - h
-            if hi[i] == lo[i]:
-                cols.append(np.zeros((N, n)))
-            else:
-                cols.append((_term_pred(t.cand, hi, fit.theta[k]) - _term_pred(t.cand, lo, fit.theta[k]))
-                            / (hi[i] - lo[i]))
-            index.append((k, "nl", i))
-    out: list[dict] = [{} for _ in fit.terms]
-    if not cols:
-        return out
-    Jm = np.stack(cols, axis=2)[rows]
-    r = (e - fit.pred)[rows]
-    cov = sandwich(Jm, r, w, min_lag)
-    for k, t in enumerate(fit.terms):
-        idx = [m for m, (kk, _, _) in enumerate(index) if kk == k]
-        lin_idx = [m for m in idx if index[m][1] == "lin"]
-        nl_idx = [m for m in idx if index[m][1] == "nl"]
-        x0 = np.concatenate([fit.theta[k], t.nl])
-        keys, v0 = _flat(t.cand.parameters(fit.theta[k], t.nl))
-        D = np.zeros((len(v0), len(x0)))
-        for i in range(len(x0)):
-            h = 1e-6 * max(abs(x0[i]), 1e-3)
-            x = x0.copy()
-            x[i] += h
-            lin, nl = x[:len(fit.theta[k])], x[len(fit.theta[k]):]
-            D[:, i] = (_flat(t.cand.parameters(lin, nl))[1] - v0) / h
-        sub = cov[np.ix_(lin_idx + nl_idx, lin_idx + nl_idx)]
-        var = np.einsum("ij,jk,ik->i", D, sub, D)
-        out[k] = {key: float(math.sqrt(max(v, 0.0))) for key, v in zip(keys, var)}
-        out[k]["_cov"] = (keys, D @ sub @ D.T, v0)
-    return out
