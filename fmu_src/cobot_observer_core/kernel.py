@@ -26,7 +26,7 @@ from .observer import MomentumObserver
 
 SOURCE = Path(__file__).with_name("observer_kernel.c")
 LIBRARY_NAME = "observer_kernel.so"
-ABI = 3
+ABI = 4
 #: flags the library must be compiled with: no FMA contraction or fast-math, numpy's roundings
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math"]
 
@@ -63,6 +63,9 @@ class _Cobs(ctypes.Structure):
                              "resting", "held", "stalled", "anchor", "rest_since", "last_above",
                              "widen_now")]
         + [("pin_ctq", _p)]          # ABI 3: C^T qd from the caller (the native FMU); NULL here
+        # ABI 4: the Kalman observer's settings and state (observer_kalman.py), its switch
+        + [(k, _p) for k in ("k_tau", "k_p", "k_d", "p_hat", "P_pp", "P_pd", "P_dd")]
+        + [("kalman", _i32)]
     )
 
 
@@ -176,7 +179,7 @@ class CompiledStep:
         for f in ("y", "u_prev"):
             bind(f, np.zeros(3 * n))
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered",
-                  "e", "g", "A", "B"):
+                  "e", "g", "A", "B", "k_tau", "k_p", "k_d", "p_hat", "P_pp", "P_pd", "P_dd"):
             bind(f, np.zeros(n))
         for f in ("collision", "contact", "resting", "held", "stalled"):
             bind(f, np.zeros(n, dtype=bool))
@@ -207,6 +210,9 @@ class CompiledStep:
         s.position_tolerance, s.dwell, s.hold_time = o.position_tolerance, o.dwell, o.hold_time
         s.command_tolerance = o.command_tolerance
         s.filter_tau = o.filter.tau
+        s.kalman = int(o.type == "kalman")
+        a["k_tau"][:], a["k_p"][:] = o.kalman_torque_noise, o.kalman_momentum_noise
+        a["k_d"][:] = o.kalman_disturbance_rate
 
     def step(self, t: float, command: bool = False, acknowledge: bool = False) -> int:
         """Process the sample in ``io.inputs`` taken at ``t`` (``command``: read q_d, qd_d from
@@ -255,6 +261,8 @@ class CompiledStep:
         fs.resting, fs.held, fs.stalled = a["resting"].copy(), a["held"].copy(), a["stalled"].copy()
         fs.anchor, fs.rest_since = a["anchor"].copy(), a["rest_since"].copy()
         fs.last_above, fs.widen = a["last_above"].copy(), a["widen_now"].copy()
+        for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
+            setattr(obs.kalman, f, a[f].copy())
         obs._last_inputs = a["in_prev"].copy() if s.has_prev else None
         obs._restart_after = s.restart_after if s.restart_pending else None
         obs._h = s.obs_h if s.obs_h > 0 else None
@@ -279,6 +287,8 @@ class CompiledStep:
         a["resting"][:], a["held"][:], a["stalled"][:] = fs.resting, fs.held, fs.stalled
         a["anchor"][:], a["rest_since"][:] = fs.anchor, fs.rest_since
         a["last_above"][:], a["widen_now"][:] = fs.last_above, fs.widen
+        for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
+            a[f][:] = getattr(obs.kalman, f)
         a["in_prev"][:] = obs._last_inputs if obs._last_inputs is not None else 0.0
         s.restart_pending = int(obs._restart_after is not None)
         s.restart_after = obs._restart_after if obs._restart_after is not None else 0.0

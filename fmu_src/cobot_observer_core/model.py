@@ -16,7 +16,7 @@ from . import effects as fx
 from . import friction as fr
 from .dynamics import RigidBodyModel, read_urdf_joints
 from .errors import ModelError
-from .params import Params, load_params, per_joint
+from .params import KALMAN_KEYS, Params, load_params, per_joint
 
 
 class CompiledFriction:
@@ -134,6 +134,10 @@ class ObserverSettings:
     hold_time: float = 0.5
     tcp_frame: str | None = None
     force_estimate: bool = True
+    type: str = "momentum"            # params.OBSERVER_TYPES
+    kalman_torque_noise: np.ndarray | None = None      # [N*m] per joint (observer_kalman.py)
+    kalman_momentum_noise: np.ndarray | None = None    # [N*m*s]
+    kalman_disturbance_rate: np.ndarray | None = None  # [N*m/sqrt(s)]
 
 
 @dataclass
@@ -274,7 +278,8 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         standstill_position_tolerance=float(obs["standstill_position_tolerance"]),
         standstill_command_tolerance=float(obs["standstill_command_tolerance"]),
         standstill_dwell=float(obs["standstill_dwell"]), hold_time=float(obs["hold_time"]),
-        tcp_frame=obs["tcp_frame"], force_estimate=bool(obs["force_estimate"]))
+        tcp_frame=obs["tcp_frame"], force_estimate=bool(obs["force_estimate"]), type=str(obs["type"]),
+        **{k: np.array(per_joint(obs[k], names, k)) for k in KALMAN_KEYS})
     lim = [urdf_joints.get(nm) for nm in names]
     arm = ArmModel(
         urdf_path=urdf_path, params=params, dynamics=dyn, joint_names=names,

@@ -51,6 +51,7 @@ from .contact import ForceEstimator, contact_link_index
 from .flags import FlagSettings, FlagState, standstill_weight
 from .filters import DelayLine, LowPass, foh_coefficients, same_step
 from .model import ArmModel
+from .observer_kalman import KalmanState, kalman_step
 
 
 @dataclass
@@ -88,6 +89,12 @@ class MomentumObserver:
         self.band = s.zero_velocity_band
         self.K_r = s.K_r.copy()
         self.K = s.K.copy()
+        # observer.type: "momentum" (the update below, eq. 13/20) or "kalman" (observer_kalman.py);
+        # both use the same prefilter, model terms and flags
+        self.type = s.type
+        self.kalman_torque_noise = s.kalman_torque_noise.copy()
+        self.kalman_momentum_noise = s.kalman_momentum_noise.copy()
+        self.kalman_disturbance_rate = s.kalman_disturbance_rate.copy()
         self.thresholds = s.thresholds.copy()
         self.contact_thresholds = s.contact_thresholds.copy()
         self.standstill_velocity = s.standstill_velocity
@@ -118,7 +125,8 @@ class MomentumObserver:
         self.t_prev = None
         self.p_prev = np.zeros(n)
         self.beta_prev = np.zeros(n)
-        self.r_prime = np.zeros(n)
+        self.r_prime = np.zeros(n)          # the disturbance estimate (both types)
+        self.kalman = KalmanState(n)
         self.r = np.zeros(n)
         self.tau_f = np.zeros(n)
         self.collision = np.zeros(n, dtype=bool)
@@ -217,7 +225,14 @@ class MomentumObserver:
             net = y[2 * n:] - self.tau_f
         p, b = self.dynamics.observer_terms(qf, qdf)
         beta = net + b
-        if self.t_prev is not None:
+        if self.type == "kalman":
+            if self.t_prev is None:
+                self.kalman.start(p, self.kalman_momentum_noise)
+            else:
+                self.r_prime = kalman_step(self.kalman, self.r_prime, h, p, self.beta_prev, beta,
+                                           self.kalman_torque_noise, self.kalman_momentum_noise,
+                                           self.kalman_disturbance_rate)
+        elif self.t_prev is not None:
             if not same_step(h, self._h):  # r'_k = e r'_{k-1} + A (p_k - p_{k-1}) + B beta_{k-1} - g beta_k
                 self._h = h
                 e, g = foh_coefficients(h, self.K_r)
@@ -279,7 +294,10 @@ class MomentumObserver:
                 "fault": self.fault, "fault_reason": self.fault_reason,
                 "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
                 "restart_after": self._restart_after,
-                "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h}
+                "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h,
+                "type": self.type, "kalman": self.kalman.get_state(),
+                "kalman_settings": [self.kalman_torque_noise.tolist(), self.kalman_momentum_noise.tolist(),
+                                    self.kalman_disturbance_rate.tolist()]}
 
     def set_state(self, s: dict) -> None:
         self.K_r = np.array(s["K_r"]); self.K = np.array(s["K"])
@@ -294,6 +312,11 @@ class MomentumObserver:
         self.t_prev = s["t_prev"]
         self.p_prev = np.array(s["p_prev"]); self.beta_prev = np.array(s["beta_prev"])
         self.r_prime = np.array(s["r_prime"]); self.tau_f = np.array(s["tau_f"])
+        if "type" in s:                 # states taken before observer types existed: momentum
+            self.type = s["type"]
+            self.kalman.set_state(s["kalman"])
+            self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_rate = (
+                np.array(v, dtype=float) for v in s["kalman_settings"])
         self.r = self.K * self.r_prime
         self._h = None
         if s.get("h") is not None:      # the exact coefficients in use when the state was taken

@@ -13,7 +13,8 @@
  *   -- pinocchio: computeGeneralizedGravity (data.g), crba (data.M), computeCoriolisMatrix
  *      (data.C), all read through their data views --
  *   cobs_post  p = (M + diag(I_rotor)) qd, beta = tau - tau_f + C^T qd - G, the exact
- *              first-order-hold momentum update (observer.py, module docstring), residual,
+ *              first-order-hold momentum update (observer.py, module docstring) or, with
+ *              kalman set, the Kalman momentum observer's step (observer_kalman.py), residual,
  *              the flag logic of flags.FlagState (standstill widening only at rest, latching),
  *              contact link, FMU outputs.
  * Time (observer.MomentumObserver.time_check): a sample not later than the last one is a
@@ -167,6 +168,28 @@ void cobs_outputs(cobs_t *o)
         o->out_F[i] = o->force[i];
 }
 
+/* observer_kalman.kalman_step for joint j, in its order of operations. */
+static void kalman_joint(cobs_t *o, int j, double h, double z, double beta)
+{
+    const double bm = (o->beta_prev[j] + beta) * 0.5;
+    const double d = o->r_prime[j];
+    const double p_m = o->p_hat[j] + h * (bm + d);
+    const double sd2 = o->k_d[j] * o->k_d[j];
+    const double th = o->k_tau[j] * h;
+    const double hc = h * o->P_dd[j];
+    const double a = (o->P_pp[j] + h * ((o->P_pd[j] + o->P_pd[j]) + hc)) + (th * th + sd2 * h * h * h / 3.0);
+    const double b = (o->P_pd[j] + hc) + sd2 * h * h * 0.5;
+    const double c = o->P_dd[j] + sd2 * h;
+    const double S = a + o->k_p[j] * o->k_p[j];
+    const double k1 = a / S, k2 = b / S;
+    const double nu = z - p_m;
+    o->p_hat[j] = p_m + k1 * nu;
+    o->r_prime[j] = d + k2 * nu;
+    o->P_pp[j] = a - k1 * a;
+    o->P_pd[j] = b - k1 * b;
+    o->P_dd[j] = c - k2 * b;
+}
+
 /* Momentum update, residual, flags; returns the contact link (1-based, 0 = none). */
 int64_t cobs_post(cobs_t *o)
 {
@@ -175,7 +198,7 @@ int64_t cobs_post(cobs_t *o)
     const double *M = o->pin_M, *C = o->pin_C, *G = o->pin_g;
     const double h = o->h;
     const int update = o->has_prev;
-    if (update && !same_step(h, o->obs_h, o->obs_h > 0.0)) {
+    if (update && !o->kalman && !same_step(h, o->obs_h, o->obs_h > 0.0)) {
         for (int j = 0; j < n; j++) {
             const double a = o->K_r[j] * h;
             o->e[j] = exp(-a);
@@ -202,7 +225,16 @@ int64_t cobs_post(cobs_t *o)
         }
         p += o->rotor[j] * qdf[j];
         const double beta = o->net[j] + (ctq - G[j]);
-        if (update) {
+        if (o->kalman) {
+            if (update) {
+                kalman_joint(o, j, h, p, beta);
+            } else {                           /* KalmanState.start */
+                o->p_hat[j] = p;
+                o->P_pp[j] = o->k_p[j] * o->k_p[j];
+                o->P_pd[j] = 0.0;
+                o->P_dd[j] = 0.0;
+            }
+        } else if (update) {
             double rp = o->e[j] * o->r_prime[j];
             rp += o->A[j] * (p - o->p_prev[j]);
             rp += o->B[j] * o->beta_prev[j];

@@ -7,7 +7,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define COBS_ABI 3
+#define COBS_ABI 4
 #define N_BASIS 6            /* effects.BASIS: qd, 1, sin q, cos q, sin 2q, cos 2q */
 #define STEP_RTOL 1e-9       /* filters.STEP_RTOL */
 #define TIME_EPS 1e-9        /* flags.TIME_EPS */
@@ -46,6 +46,11 @@ typedef struct {
     double *anchor, *rest_since, *last_above, *widen_now;
     /* optional (ABI 3): C(q, qd)^T qd (n) computed by the caller; when set, pin_C is not read */
     const double *pin_ctq;
+    /* ABI 4: observer type (0 momentum, 1 Kalman, observer_kalman.py); the Kalman settings
+     * sigma_tau, sigma_p, sigma_d (n each) and state (n each; r_prime holds d_hat) */
+    const double *k_tau, *k_p, *k_d;
+    double *p_hat, *P_pp, *P_pd, *P_dd;
+    int32_t kalman;
 } cobs_t;
 
 int cobs_abi(void);

@@ -18,6 +18,7 @@ from .filters import delay_offline, foh_coefficients, lowpass_offline, uniform_s
 from .flags import offline_flags
 from .model import ArmModel
 from .observer import MomentumObserver, ObserverResult
+from .observer_kalman import kalman_offline
 
 
 def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
@@ -146,7 +147,10 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command) -> Observe
     p, beta = obs.dynamics.observer_terms_batch(qf, qdf)
     beta += net
     r_prime = np.zeros((N, n))
-    if N > 1:
+    if obs.type == "kalman":
+        r_prime = kalman_offline(t, p, beta, obs.kalman_torque_noise, obs.kalman_momentum_noise,
+                                 obs.kalman_disturbance_rate)
+    elif N > 1:
         h = np.diff(t)
         if uniform_steps(h):
             drive = np.zeros((N, n))

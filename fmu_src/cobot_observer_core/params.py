@@ -6,7 +6,7 @@
       "joints": ["j1", ...],                    # optional; must match the URDF
       "effects": [{"effect": "coulomb_friction", "joint": "j1",
                    "parameters": {"fc": 1.2}}, ...],
-      "observer": {"K_r": 25, "K": 0.95, "filter_tau": 0.05,
+      "observer": {"type": "momentum", "K_r": 25, "K": 0.95, "filter_tau": 0.05,
                    "thresholds": {"j1": 7.0, ...}, "contact_thresholds": null,
                    "friction_compensation": true, "zero_velocity_band": 0.01,
                    "friction_velocity": "raw", "standstill_margin": "auto",
@@ -34,7 +34,12 @@ from .errors import ModelError
 FORMAT = "cobot-observer-params"
 VERSION = 1
 
+#: observer types (observer.type): "momentum" = the first-order momentum observer (eq. 13/20),
+#: "kalman" = the Kalman momentum observer (observer_kalman.py; Wahrburg et al. 2018)
+OBSERVER_TYPES = ("momentum", "kalman")
+
 OBSERVER_DEFAULTS: dict[str, Any] = {
+    "type": "momentum",           # one of OBSERVER_TYPES
     "K_r": 25.0,                  # observer gain [1/s] (paper: 25)
     "K": 0.95,                    # proportional gain of eq. 13/20 (paper: 0.95)
     "filter_tau": 0.05,           # prefilter time constant [s] (paper eq. 19)
@@ -53,8 +58,13 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
     "hold_time": 0.5,             # [s] a raised collision flag drops this long after |r| < contact level
     "tcp_frame": None,            # frame for the contact-force estimate; None = last frame of the URDF
     "force_estimate": True,       # compute F_hat = (J_v^T)^+ r at tcp_frame
+    # Kalman observer only (observer_kalman.py), per joint:
+    "kalman_torque_noise": 1.0,   # [N*m] std of the per-sample torque noise (process noise on p)
+    "kalman_momentum_noise": 0.01,  # [N*m*s] std of the per-sample momentum measurement M qd
+    "kalman_disturbance_rate": 100.0,  # [N*m/sqrt(s)] random-walk intensity of the disturbance
 }
-PER_JOINT = ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin")
+KALMAN_KEYS = ("kalman_torque_noise", "kalman_momentum_noise", "kalman_disturbance_rate")
+PER_JOINT = ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin") + KALMAN_KEYS
 
 
 @dataclass
@@ -165,8 +175,8 @@ def validate_observer(obs: Any, where: str) -> dict:
         for x in vals:
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                 raise ModelError(f"{where}: '{key}' must be finite numbers, got {x!r}")
-            if key == "K_r" and x <= 0:
-                raise ModelError(f"{where}: K_r must be > 0, got {x}")
+            if key in ("K_r", "kalman_momentum_noise", "kalman_disturbance_rate") and x <= 0:
+                raise ModelError(f"{where}: {key} must be > 0, got {x}")
             if key != "K_r" and x < 0:
                 raise ModelError(f"{where}: '{key}' must be >= 0, got {x}")
     for key in ("filter_tau", "zero_velocity_band", "standstill_velocity", "standstill_position_tolerance",
@@ -180,6 +190,9 @@ def validate_observer(obs: Any, where: str) -> dict:
         raise ModelError(f"{where}: 'tcp_frame' must be a frame name or null")
     if not isinstance(out["force_estimate"], bool):
         raise ModelError(f"{where}: 'force_estimate' must be true or false")
+    if out["type"] not in OBSERVER_TYPES:
+        raise ModelError(f"{where}: unknown observer type {out['type']!r} (allowed: "
+                         f"{', '.join(OBSERVER_TYPES)})")
     if out["friction_velocity"] not in ("raw", "filtered"):
         raise ModelError(f"{where}: 'friction_velocity' must be \"raw\" or \"filtered\"")
     return out
