@@ -18,6 +18,7 @@ UNITS = {  # name -> SI base unit exponents (kg, m, s, rad)
     "N": {"kg": 1, "m": 1, "s": -2}, "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "s": {"s": 1},
     "1/s": {"s": -1}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2}, "N/m": {"kg": 1, "s": -2},
     "N.s/m": {"kg": 1, "s": -1}, "rad/s2": {"rad": 1, "s": -2}, "1/s2": {"s": -2},
+    "N.m.s": {"kg": 1, "m": 2, "s": -1}, "N2.m2/s": {"kg": 2, "m": 4, "s": -5},
 }
 
 
@@ -228,8 +229,12 @@ def delegate_to_impl(cls):
         return t.ints[t.indices(vrs)].tolist()
 
     def set_integer(self, vrs, values):
-        t = self.impl.table
-        t.ints[t.indices(vrs)] = values
+        setter = getattr(self.impl, "set_integer", None)
+        if setter is not None:
+            setter(vrs, values)
+        else:
+            t = self.impl.table
+            t.ints[t.indices(vrs)] = values
 
     def get_string(self, vrs):
         return [self.impl.table.strings[vr] for vr in vrs]

@@ -212,7 +212,7 @@ class CompiledStep:
         s.filter_tau = o.filter.tau
         s.kalman = int(o.type == "kalman")
         a["k_tau"][:], a["k_p"][:] = o.kalman_torque_noise, o.kalman_momentum_noise
-        a["k_d"][:] = o.kalman_disturbance_rate
+        a["k_d"][:] = o.kalman_disturbance_intensity
 
     def step(self, t: float, command: bool = False, acknowledge: bool = False) -> int:
         """Process the sample in ``io.inputs`` taken at ``t`` (``command``: read q_d, qd_d from

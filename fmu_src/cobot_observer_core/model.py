@@ -137,7 +137,7 @@ class ObserverSettings:
     type: str = "momentum"            # params.OBSERVER_TYPES
     kalman_torque_noise: np.ndarray | None = None      # [N*m] per joint (observer_kalman.py)
     kalman_momentum_noise: np.ndarray | None = None    # [N*m*s]
-    kalman_disturbance_rate: np.ndarray | None = None  # [N*m/sqrt(s)]
+    kalman_disturbance_intensity: np.ndarray | None = None  # [N^2*m^2/s]
 
 
 @dataclass

@@ -94,7 +94,7 @@ class MomentumObserver:
         self.type = s.type
         self.kalman_torque_noise = s.kalman_torque_noise.copy()
         self.kalman_momentum_noise = s.kalman_momentum_noise.copy()
-        self.kalman_disturbance_rate = s.kalman_disturbance_rate.copy()
+        self.kalman_disturbance_intensity = s.kalman_disturbance_intensity.copy()
         self.thresholds = s.thresholds.copy()
         self.contact_thresholds = s.contact_thresholds.copy()
         self.standstill_velocity = s.standstill_velocity
@@ -231,7 +231,7 @@ class MomentumObserver:
             else:
                 self.r_prime = kalman_step(self.kalman, self.r_prime, h, p, self.beta_prev, beta,
                                            self.kalman_torque_noise, self.kalman_momentum_noise,
-                                           self.kalman_disturbance_rate)
+                                           self.kalman_disturbance_intensity)
         elif self.t_prev is not None:
             if not same_step(h, self._h):  # r'_k = e r'_{k-1} + A (p_k - p_{k-1}) + B beta_{k-1} - g beta_k
                 self._h = h
@@ -297,7 +297,7 @@ class MomentumObserver:
                 "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h,
                 "type": self.type, "kalman": self.kalman.get_state(),
                 "kalman_settings": [self.kalman_torque_noise.tolist(), self.kalman_momentum_noise.tolist(),
-                                    self.kalman_disturbance_rate.tolist()]}
+                                    self.kalman_disturbance_intensity.tolist()]}
 
     def set_state(self, s: dict) -> None:
         self.K_r = np.array(s["K_r"]); self.K = np.array(s["K"])
@@ -315,7 +315,7 @@ class MomentumObserver:
         if "type" in s:                 # states taken before observer types existed: momentum
             self.type = s["type"]
             self.kalman.set_state(s["kalman"])
-            self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_rate = (
+            self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_intensity = (
                 np.array(v, dtype=float) for v in s["kalman_settings"])
         self.r = self.K * self.r_prime
         self._h = None

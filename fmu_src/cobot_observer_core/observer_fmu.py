@@ -23,8 +23,13 @@ threshold and ``hold_time`` s after; ``acknowledge`` releases them. The blind zo
 at rest, per joint, is ``threshold + min(standstill_margin, static friction)``
 (documentation/index.html in the FMU lists it).
 
+Observer type: the parameter ``observer_type`` (0 = first-order momentum observer, eq. 13/20;
+1 = Kalman momentum observer, observer_kalman.py, with ``kalman_torque_noise``,
+``kalman_momentum_noise``, ``kalman_disturbance_intensity``), start values from the
+parameter file's ``observer.type`` and settings.
+
 Parameters of variability "fixed" (K_r, K, filter_tau, compiled_kernel,
-command_inputs) cannot change after initialisation: setting one is refused with
+command_inputs, observer_type and the Kalman settings) cannot change after initialisation: setting one is refused with
 an error-level log message and the value stays the one in use (it reads back so),
 never accepted and silently ignored. (pythonfmu 0.7 turns any exception in
 fmi2SetReal into fmi2Fatal, so the status itself cannot say fmi2Error.)
@@ -47,6 +52,7 @@ from .errors import ModelError
 from .fmi import VariableTable, patch_model_description
 from .model import load_model
 from .observer import MomentumObserver
+from .params import OBSERVER_TYPES
 
 ABSURD_Q = 100.0       # rad
 ABSURD_FACTOR = 10.0   # x URDF velocity / effort limit
@@ -131,6 +137,17 @@ class ObserverFmu:
                            "run the compiled step of resources/kernel (false: the numpy reference)")
         self.cmd_on = T.add("command_inputs", "boolean", "parameter", "fixed", None, False,
                             "read q_d, qd_d (the controller's command) to decide where joints are at rest")
+        # appended after the others: the value references above stay those of earlier builds
+        self.otype = T.add("observer_type", "integer", "parameter", "fixed", None,
+                           OBSERVER_TYPES.index(s.type),
+                           "0 = first-order momentum observer (eq. 13/20), 1 = Kalman momentum observer")
+        self.ktau = T.add_array("kalman_torque_noise", n, "real", "parameter", "fixed", "N.m",
+                                list(s.kalman_torque_noise), "Kalman: std of the per-sample torque noise")
+        self.kp = T.add_array("kalman_momentum_noise", n, "real", "parameter", "fixed", "N.m.s",
+                              list(s.kalman_momentum_noise), "Kalman: std of the momentum measurement")
+        self.kd = T.add_array("kalman_disturbance_intensity", n, "real", "parameter", "fixed", "N2.m2/s",
+                              list(s.kalman_disturbance_intensity),
+                              "Kalman: random-walk intensity of the external torque")
         apply_build_defaults(T, resources)
         self.resources = Path(resources)
         self.kernel: kernel.CompiledStep | None = None
@@ -197,9 +214,21 @@ class ObserverFmu:
                                  f"({'must be > 0' if lo is not None else 'must be >= 0'})")
         if not (np.isfinite(ftau) and ftau >= 0):
             raise ModelError(f"parameter filter_tau = {ftau} is invalid (must be >= 0)")
+        otype = int(self.table.ints[self.otype])
+        if otype not in range(len(OBSERVER_TYPES)):
+            raise ModelError(f"parameter observer_type = {otype} is invalid (0 = momentum, 1 = kalman)")
+        kal = [R[self.ktau], R[self.kp], R[self.kd]]
+        for name, v, lo in (("kalman_torque_noise", kal[0], None), ("kalman_momentum_noise", kal[1], 0.0),
+                            ("kalman_disturbance_intensity", kal[2], 0.0)):
+            if not np.all(np.isfinite(v)) or (lo is not None and np.any(v <= lo)) or np.any(v < 0):
+                raise ModelError(f"parameter {name} = {v.tolist()} is invalid "
+                                 f"({'must be > 0' if lo is not None else 'must be >= 0'})")
         o = self.obs
         if initial:
             o.K_r, o.K = K_r.copy(), K.copy()
+            o.type = OBSERVER_TYPES[otype]
+            o.kalman_torque_noise, o.kalman_momentum_noise, o.kalman_disturbance_intensity = (
+                x.copy() for x in kal)
             if ftau != o.filter.tau:
                 o.set_filter_tau(ftau)
         o.thresholds, o.contact_thresholds = th.copy(), cth.copy()
@@ -228,6 +257,12 @@ class ObserverFmu:
         self.table.bools[idx[keep]] = np.asarray(values, dtype=bool)[keep]
         if not (idx.size == 1 and idx[0] == self.ack):    # the acknowledge input is read per step
             self._dirty = True
+
+    def set_integer(self, vrs, values) -> None:
+        idx = self.table.indices(vrs)
+        keep = self._refuse_fixed(idx)
+        self.table.ints[idx[keep]] = np.asarray(values, dtype=np.int64)[keep]
+        self._dirty = True
 
     def _refuse_fixed(self, idx: np.ndarray) -> np.ndarray:
         """Mask of the values that may be set: a fixed parameter after initialisation is refused

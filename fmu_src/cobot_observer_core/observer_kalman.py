@@ -7,8 +7,9 @@ Per joint i a two-state filter on the generalized momentum p_i and the disturban
 
 with beta = tau - tau_f_hat + C^T(q, qd) qd - G(q) (the same model terms, prefilter and friction
 as the first-order observer, observer.py), w_tau white torque noise of per-sample standard
-deviation sigma_tau (``kalman_torque_noise`` [N*m]), w_d white of intensity sigma_d
-(``kalman_disturbance_rate`` [N*m/sqrt(s)]), v of standard deviation sigma_p
+deviation sigma_tau (``kalman_torque_noise`` [N*m]), w_d white of intensity q_d = sigma_d^2
+(``kalman_disturbance_intensity`` [N^2*m^2/s]: d drifts by sigma_d sqrt(T) in T), v of
+standard deviation sigma_p
 (``kalman_momentum_noise`` [N*m*s]). The residual is r = K d_hat.
 
 Step from sample k-1 to k with the actual step h = t_k - t_{k-1} (jittered time stamps are
@@ -16,7 +17,7 @@ exact; nothing is cached per step), beta trapezoidal over the step:
 
     predict   p- = p + h ((beta_{k-1} + beta_k)/2 + d),   d- = d
               P- = F P F^T + Q,   F = [[1, h], [0, 1]],
-              Q = sigma_d^2 [[h^3/3, h^2/2], [h^2/2, h]] + diag((sigma_tau h)^2, 0)
+              Q = q_d [[h^3/3, h^2/2], [h^2/2, h]] + diag((sigma_tau h)^2, 0)
     update    S = P-_pp + sigma_p^2,  k = P-[:, p] / S,  nu = z_k - p-
               x = x- + k nu,   P = (I - k [1 0]) P-
 
@@ -54,11 +55,11 @@ class KalmanState:
 
 
 def kalman_step(st: KalmanState, d: np.ndarray, h: float, z, beta_prev, beta,
-                sigma_tau, sigma_p, sigma_d) -> np.ndarray:
+                sigma_tau, sigma_p, q_d) -> np.ndarray:
     """One predict/update over the step h; updates ``st`` and returns the new d_hat."""
     bm = (beta_prev + beta) * 0.5
     p_m = st.p_hat + h * (bm + d)
-    sd2 = sigma_d * sigma_d
+    sd2 = q_d
     th = sigma_tau * h
     hc = h * st.P_dd
     a = st.P_pp + h * (st.P_pd + st.P_pd + hc) + (th * th + sd2 * h * h * h / 3.0)
@@ -76,7 +77,7 @@ def kalman_step(st: KalmanState, d: np.ndarray, h: float, z, beta_prev, beta,
     return d_new
 
 
-def kalman_offline(t, p, beta, sigma_tau, sigma_p, sigma_d) -> np.ndarray:
+def kalman_offline(t, p, beta, sigma_tau, sigma_p, q_d) -> np.ndarray:
     """d_hat over a recording (N, n): :func:`kalman_step` per sample from a fresh start."""
     N, n = p.shape
     st = KalmanState(n)
@@ -84,7 +85,7 @@ def kalman_offline(t, p, beta, sigma_tau, sigma_p, sigma_d) -> np.ndarray:
     out = np.zeros((N, n))
     d = out[0]
     for k in range(1, N):
-        d = kalman_step(st, d, float(t[k] - t[k - 1]), p[k], beta[k - 1], beta[k], sigma_tau, sigma_p, sigma_d)
+        d = kalman_step(st, d, float(t[k] - t[k - 1]), p[k], beta[k - 1], beta[k], sigma_tau, sigma_p, q_d)
         out[k] = d
     return out
 

@@ -174,7 +174,7 @@ static void kalman_joint(cobs_t *o, int j, double h, double z, double beta)
     const double bm = (o->beta_prev[j] + beta) * 0.5;
     const double d = o->r_prime[j];
     const double p_m = o->p_hat[j] + h * (bm + d);
-    const double sd2 = o->k_d[j] * o->k_d[j];
+    const double sd2 = o->k_d[j];
     const double th = o->k_tau[j] * h;
     const double hc = h * o->P_dd[j];
     const double a = (o->P_pp[j] + h * ((o->P_pd[j] + o->P_pd[j]) + hc)) + (th * th + sd2 * h * h * h / 3.0);

@@ -47,7 +47,7 @@ typedef struct {
     /* optional (ABI 3): C(q, qd)^T qd (n) computed by the caller; when set, pin_C is not read */
     const double *pin_ctq;
     /* ABI 4: observer type (0 momentum, 1 Kalman, observer_kalman.py); the Kalman settings
-     * sigma_tau, sigma_p, sigma_d (n each) and state (n each; r_prime holds d_hat) */
+     * sigma_tau, sigma_p, q_d (n each) and state (n each; r_prime holds d_hat) */
     const double *k_tau, *k_p, *k_d;
     double *p_hat, *P_pp, *P_pd, *P_dd;
     int32_t kalman;

@@ -149,7 +149,7 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command) -> Observe
     r_prime = np.zeros((N, n))
     if obs.type == "kalman":
         r_prime = kalman_offline(t, p, beta, obs.kalman_torque_noise, obs.kalman_momentum_noise,
-                                 obs.kalman_disturbance_rate)
+                                 obs.kalman_disturbance_intensity)
     elif N > 1:
         h = np.diff(t)
         if uniform_steps(h):

@@ -61,9 +61,9 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
     # Kalman observer only (observer_kalman.py), per joint:
     "kalman_torque_noise": 1.0,   # [N*m] std of the per-sample torque noise (process noise on p)
     "kalman_momentum_noise": 0.01,  # [N*m*s] std of the per-sample momentum measurement M qd
-    "kalman_disturbance_rate": 100.0,  # [N*m/sqrt(s)] random-walk intensity of the disturbance
+    "kalman_disturbance_intensity": 1e4,  # [N^2*m^2/s] random-walk intensity of the disturbance
 }
-KALMAN_KEYS = ("kalman_torque_noise", "kalman_momentum_noise", "kalman_disturbance_rate")
+KALMAN_KEYS = ("kalman_torque_noise", "kalman_momentum_noise", "kalman_disturbance_intensity")
 PER_JOINT = ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin") + KALMAN_KEYS
 
 
@@ -175,7 +175,7 @@ def validate_observer(obs: Any, where: str) -> dict:
         for x in vals:
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                 raise ModelError(f"{where}: '{key}' must be finite numbers, got {x!r}")
-            if key in ("K_r", "kalman_momentum_noise", "kalman_disturbance_rate") and x <= 0:
+            if key in ("K_r", "kalman_momentum_noise", "kalman_disturbance_intensity") and x <= 0:
                 raise ModelError(f"{where}: {key} must be > 0, got {x}")
             if key != "K_r" and x < 0:
                 raise ModelError(f"{where}: '{key}' must be >= 0, got {x}")

@@ -75,13 +75,15 @@ def observer_variables(urdf: Path, params, defaults: dict | None = None) -> Vari
                      ("qd_d", impl.qd_d), ("r", impl.r), ("collision", impl.col), ("contact", impl.con),
                      ("tau_f", impl.tau_f), ("F_est", impl.F), ("K_r", impl.K_r), ("K", impl.K),
                      ("threshold", impl.th), ("contact_threshold", impl.cth),
-                     ("standstill_margin", impl.ssm)):
+                     ("standstill_margin", impl.ssm), ("kalman_torque_noise", impl.ktau),
+                     ("kalman_momentum_noise", impl.kp), ("kalman_disturbance_intensity", impl.kd)):
         starts[base] = sl.start
     for name, vr in (("acknowledge", impl.ack), ("collision_any", impl.col_any), ("contact_any", impl.con_any),
                      ("fault", impl.fault), ("contact_link", impl.link), ("standstill_position_tolerance", impl.ptol),
                      ("standstill_command_tolerance", impl.ctol), ("standstill_dwell", impl.dwell),
                      ("hold_time", impl.hold), ("filter_tau", impl.ftau), ("friction_compensation", impl.fcomp),
-                     ("compiled_kernel", impl.ckern), ("command_inputs", impl.cmd_on)):
+                     ("compiled_kernel", impl.ckern), ("command_inputs", impl.cmd_on),
+                     ("observer_type", impl.otype)):
         starts[name] = vr
     n = impl.n
     # the C layer relies on these runs of consecutive references (as the kernel does)

@@ -10,7 +10,10 @@
  *                 does not advance: fmi2OK with `fault` and every collision flag asserted, the state
  *                 held (one warning per fault episode); an exact repeat is skipped; after time went
  *                 backwards the observer restarts at the next later sample.
- *   parameters    fixed ones (K_r, K, filter_tau, compiled_kernel, command_inputs) set after
+ *   observer      observer_type 0: first-order momentum observer, 1: Kalman momentum observer
+ *                 (observer_kalman.py) with its kalman_* settings; both in observer_kernel.c
+ *   parameters    fixed ones (K_r, K, filter_tau, compiled_kernel, command_inputs, observer_type,
+ *                 kalman_*) set after
  *                 initialisation are refused: fmi2Error, the value in use stays. Invalid values
  *                 fail fmi2ExitInitializationMode (or, for a tunable one changed later, the next
  *                 doStep) with fmi2Error and a message naming the parameter; the instance stays
@@ -38,7 +41,7 @@
 #define NV COBS_NVARS
 #define NBASIS (6 + COBS_N_EXP)
 #define STATE_MAGIC 0x53424f43u      /* "COBS" */
-#define STATE_VERSION 1u
+#define STATE_VERSION 2u           /* 2: the Kalman observer's settings and state */
 
 #if COBS_N > COBS_NMAX
 #error "more joints than COBS_NMAX"
@@ -56,6 +59,7 @@ typedef struct {
     double y[3 * N], u_prev[3 * N];
     double p_prev[N], beta_prev[N], r_prime[N], r[N], tau_f[N], q_filtered[N], qd_filtered[N];
     double e[N], g[N], A[N], B[N];
+    double k_tau[N], k_p[N], k_d[N], p_hat[N], P_pp[N], P_pd[N], P_dd[N];
     uint8_t collision[N], contact[N], resting[N], held[N], stalled[N];
     double force[3], in_prev[3 * N];
     double anchor[N], rest_since[N], last_above[N], widen_now[N];
@@ -129,6 +133,8 @@ static void bind(inst_t *o)
     k->p_prev = s->p_prev; k->beta_prev = s->beta_prev; k->r_prime = s->r_prime; k->r = s->r;
     k->tau_f = s->tau_f; k->q_filtered = s->q_filtered; k->qd_filtered = s->qd_filtered;
     k->e = s->e; k->g = s->g; k->A = s->A; k->B = s->B;
+    k->k_tau = s->k_tau; k->k_p = s->k_p; k->k_d = s->k_d;
+    k->p_hat = s->p_hat; k->P_pp = s->P_pp; k->P_pd = s->P_pd; k->P_dd = s->P_dd;
     k->collision = s->collision; k->contact = s->contact;
     k->force = s->force; k->in_prev = s->in_prev;
     k->resting = s->resting; k->held = s->held; k->stalled = s->stalled;
@@ -159,6 +165,7 @@ static void observer_reset(state_t *s)
     Z(p_prev); Z(beta_prev); Z(r_prime); Z(r); Z(tau_f); Z(q_filtered); Z(qd_filtered);
     Z(e); Z(g); Z(A); Z(B); Z(collision); Z(contact); Z(resting); Z(held); Z(stalled);
     Z(force); Z(in_prev); Z(anchor); Z(rest_since); Z(widen_now);
+    Z(p_hat); Z(P_pp); Z(P_pd); Z(P_dd);
 #undef Z
     for (int j = 0; j < N; j++)
         s->last_above[j] = -INFINITY;
@@ -228,8 +235,17 @@ static int apply_parameters(inst_t *o, int initial)
     if (check_array(o, "K_r", R + VR_K_R, 1) || check_array(o, "K", R + VR_K, 0)
         || check_array(o, "threshold", R + VR_THRESHOLD, 0)
         || check_array(o, "contact_threshold", R + VR_CONTACT_THRESHOLD, 0)
-        || check_array(o, "standstill_margin", R + VR_STANDSTILL_MARGIN, 0))
+        || check_array(o, "standstill_margin", R + VR_STANDSTILL_MARGIN, 0)
+        || check_array(o, "kalman_torque_noise", R + VR_KALMAN_TORQUE_NOISE, 0)
+        || check_array(o, "kalman_momentum_noise", R + VR_KALMAN_MOMENTUM_NOISE, 1)
+        || check_array(o, "kalman_disturbance_intensity", R + VR_KALMAN_DISTURBANCE_INTENSITY, 1))
         return 1;
+    const int64_t otype = s->ints[VR_OBSERVER_TYPE];
+    if (otype != 0 && otype != 1) {
+        logf_(o, fmi2Error, "parameter observer_type = %lld is invalid (0 = momentum, 1 = kalman)",
+              (long long)otype);
+        return 1;
+    }
     const double ftau = R[VR_FILTER_TAU];
     if (!(isfinite(ftau) && ftau >= 0.0)) {
         logf_(o, fmi2Error, "parameter filter_tau = %.17g is invalid (must be >= 0)", ftau);
@@ -240,6 +256,10 @@ static int apply_parameters(inst_t *o, int initial)
             k->obs_h = 0.0;                  /* coefficients of the old gain: recompute */
         memcpy(s->K_r, R + VR_K_R, sizeof s->K_r);
         memcpy(s->K, R + VR_K, sizeof s->K);
+        memcpy(s->k_tau, R + VR_KALMAN_TORQUE_NOISE, sizeof s->k_tau);
+        memcpy(s->k_p, R + VR_KALMAN_MOMENTUM_NOISE, sizeof s->k_p);
+        memcpy(s->k_d, R + VR_KALMAN_DISTURBANCE_INTENSITY, sizeof s->k_d);
+        k->kalman = (int32_t)otype;
         if (ftau != s->filter_tau) {         /* MomentumObserver.set_filter_tau: a new filter */
             s->filter_tau = ftau;
             filter_reset(s);
@@ -549,7 +569,7 @@ static int settable(inst_t *o, const fmi2ValueReference vr[], size_t nvr, uint8_
  * the `ok` buffer; refused ones are logged by settable(). A parameter change marks the settings
  * dirty (the acknowledge input is read per step and does not). */
 static fmi2Status set_values(inst_t *o, const fmi2ValueReference vr[], size_t nvr, const fmi2Real *reals,
-                             const fmi2Boolean *bools)
+                             const fmi2Boolean *bools, const fmi2Integer *ints)
 {
     uint8_t ok[NV > 0 ? 4 * NV : 1];
     int refused = 0;
@@ -564,6 +584,9 @@ static fmi2Status set_values(inst_t *o, const fmi2ValueReference vr[], size_t nv
                 o->s.reals[v] = reals[i0 + k];
                 if (v >= VR_K_R)
                     o->s.dirty = 1;
+            } else if (ints) {
+                o->s.ints[v] = ints[i0 + k];
+                o->s.dirty = 1;
             } else {
                 o->s.bools[v] = bools[i0 + k] != fmi2False;
                 if (v != VR_ACKNOWLEDGE)
@@ -589,20 +612,15 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     }
     if (check_vrs(o, vr, nvr, 'r', "fmi2SetReal"))
         return fmi2Error;
-    return set_values(o, vr, nvr, value, NULL);
+    return set_values(o, vr, nvr, value, NULL, NULL);
 }
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
 {
     INST(c);
-    (void)value;
     if (check_vrs(o, vr, nvr, 'i', "fmi2SetInteger"))
         return fmi2Error;
-    if (nvr) {
-        logf_(o, fmi2Error, "fmi2SetInteger: %s is an output", COBS_VAR_NAME[vr[0]]);
-        return fmi2Error;
-    }
-    return fmi2OK;
+    return set_values(o, vr, nvr, NULL, NULL, value);   /* observer_type; contact_link is refused */
 }
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
@@ -610,7 +628,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     INST(c);
     if (check_vrs(o, vr, nvr, 'b', "fmi2SetBoolean"))
         return fmi2Error;
-    return set_values(o, vr, nvr, NULL, value);
+    return set_values(o, vr, nvr, NULL, value, NULL);
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
