@@ -4,12 +4,19 @@ Per-joint thresholds (and the standstill widening) from collision-free recording
 written into a copy of the parameter file. ``--held-out`` / ``--pushes`` recordings
 check the result (free motion must stay quiet; every torque burst of an arm
 holding a pose must be flagged) and, with ``--report DIR``, go into a report with plots.
+
+``--tune`` first chooses the observer type and gains for the shortest detection delay at no false
+alarm on the recordings (detection/tune.py), then calibrates at the chosen setting; its report
+(tune.md, tune.json, tune_curve.png) goes into ``--report DIR`` (default: next to ``--out``).
+``--K-r`` / ``--filter-tau`` / ``--observer-type`` calibrate at given settings instead.
 """
 from __future__ import annotations
 
 import shlex
 import sys
 from pathlib import Path
+
+TYPES = ("momentum", "kalman")        # cobot_observer_core.params.OBSERVER_TYPES (not imported: fast --help)
 
 
 def _same(a, b) -> bool:
@@ -30,6 +37,11 @@ def _command_line(a) -> str:
         for v in vals or []:
             parts += [flag, q(v)]
     parts += ["--margin", f"{a.margin:g}", "--rest-weight", f"{a.rest_weight:g}"]
+    if a.tune:
+        parts += ["--tune", "--step-ratio", f"{a.step_ratio:g}", "--tune-types", ",".join(a.tune_types)]
+    for flag, v in (("--K-r", a.K_r), ("--filter-tau", a.filter_tau), ("--observer-type", a.observer_type)):
+        if v is not None:
+            parts += [flag, f"{v:g}" if isinstance(v, float) else v]
     if a.standstill_velocity is not None:
         parts += ["--standstill-velocity", f"{a.standstill_velocity:g}"]
     if a.force:
@@ -57,9 +69,28 @@ def _cmd_calibrate(a) -> int:
             raise UserError(f"--out {out} is one of the inputs; write the calibrated copy elsewhere")
     if out.is_dir():
         raise UserError(f"--out {out} is a folder; give the path of the parameter file to write")
+    fixed = [f for f, v in (("--K-r", a.K_r), ("--filter-tau", a.filter_tau), ("--observer-type", a.observer_type))
+             if v is not None]
+    if a.tune and fixed:
+        raise UserError(f"--tune chooses the observer type, K_r and filter_tau; {', '.join(fixed)} would fix "
+                        f"them: give one or the other")
+    bad = [x for x in a.tune_types if x not in TYPES]
+    if bad or not a.tune_types:
+        raise UserError(f"--tune-types: unknown observer type(s) {bad} (allowed: {', '.join(TYPES)})")
+    if not a.tune and a.tune_types != list(TYPES):
+        raise UserError("--tune-types needs --tune")
+    if a.tune and not a.report:
+        a.report = str(out.with_name(out.stem + "_tune"))
     if a.report and Path(a.report).exists() and not Path(a.report).is_dir():
         raise UserError(f"--report {a.report} exists and is not a folder")
     params, model = C.load_inputs(a.urdf, a.params)
+    for key, v in (("K_r", a.K_r), ("filter_tau", a.filter_tau), ("type", a.observer_type)):
+        if v is not None:
+            params.observer[key] = v
+    if fixed:
+        from cobot_observer_core.params import params_from_dict
+        params = params_from_dict(params.to_dict(), "--K-r/--filter-tau/--observer-type")
+        model = load_model(a.urdf, params)
     # every recording read and checked before any computation
     recs = C.read_all(model, a.recordings, a.force)
     held_recs = C.read_all(model, a.held_out or [], a.force)
@@ -68,6 +99,15 @@ def _cmd_calibrate(a) -> int:
         if not a.standstill_velocity > 0:
             raise UserError(f"--standstill-velocity must be > 0, got {a.standstill_velocity}")
         params.observer["standstill_velocity"] = a.standstill_velocity
+        model = load_model(a.urdf, params)
+    tuned = None
+    if a.tune:
+        from ..detection import tune as T
+        if not (a.step_ratio > 1.0):
+            raise UserError(f"--step-ratio must be > 1 (a contact above the threshold), got {a.step_ratio}")
+        tuned = T.tune(a.urdf, params, recs, margin=a.margin, rest_weight=a.rest_weight,
+                       step_ratio=a.step_ratio, types=a.tune_types)
+        params = tuned.params
         model = load_model(a.urdf, params)
     cal, cal_obs = C.calibrate_recordings(model, a.recordings, a.margin, a.rest_weight, recs)
     new = C.calibrated_params(params, cal)
@@ -92,6 +132,9 @@ def _cmd_calibrate(a) -> int:
             (stage / "report.md").write_text(C.report_markdown(command, model, cal, cal_check, held, pushes,
                                                                sens, bursts, times))
             C.plot_peaks(stage / "calibration_peaks.png", cal, cal_obs)
+            if tuned is not None:
+                from ..detection import tune_report
+                tune_report.write(stage, tuned, command)
             names = model.joint_names
             for o in held_obs:
                 C.plot_recording(stage / f"held_out_{Path(o.name).stem}.png", o, names,
@@ -120,7 +163,13 @@ def _cmd_calibrate(a) -> int:
         n_f = sum(b["flagged"] for b in p["bursts"])
         print(f"pushes {p['recording']}: {n_f}/{len(p['bursts'])} torque bursts flagged, "
               f"{len(p['unmatched_events'])} event(s) outside bursts")
-    print(f"wrote {out}" + (f" and {a.report}/report.md, calibration.json, plots" if a.report else ""))
+    if tuned is not None:
+        c, r = tuned.chosen, tuned.reference
+        print(f"tuned: {c.setting.label}: mean delay {1e3 * c.score:.0f} ms (median {1e3 * c.median():.0f} ms, "
+              f"{c.missed}/{c.delays.size} missed) vs the parameter file's {r.setting.label}: "
+              f"{1e3 * r.score:.0f} ms ({r.missed} missed)")
+    print(f"wrote {out}" + (f" and {a.report}/report.md, calibration.json, plots" if a.report else "")
+          + (", tune.md" if tuned is not None else ""))
     return 0
 
 
@@ -143,4 +192,14 @@ def register(sub) -> None:
     p.add_argument("--report", metavar="DIR", help="write report.md, calibration.json and plots here")
     p.add_argument("--force", action="store_true",
                    help="use recordings that look implausible (angles beyond two turns: degrees?)")
+    p.add_argument("--tune", action="store_true",
+                   help="first choose observer type, K_r and filter_tau for the shortest detection delay at no "
+                        "false alarm on the recordings (report: tune.md, tune_curve.png)")
+    p.add_argument("--step-ratio", type=float, default=1.5,
+                   help="--tune: contact size as a multiple of the parameter file's calibrated threshold (1.5)")
+    p.add_argument("--tune-types", type=lambda s: [x.strip() for x in s.split(",")], default=list(TYPES),
+                   help="--tune: observer types to search, comma-separated (default momentum,kalman)")
+    p.add_argument("--K-r", type=float, help="calibrate at this observer gain K_r [1/s] (not with --tune)")
+    p.add_argument("--filter-tau", type=float, help="calibrate at this prefilter time constant [s] (not with --tune)")
+    p.add_argument("--observer-type", choices=TYPES, help="calibrate this observer type (not with --tune)")
     p.set_defaults(func=_cmd_calibrate, out_is_file=True)

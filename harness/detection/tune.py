@@ -1,0 +1,325 @@
+"""Tune the observer for detection delay on collision-free data (``cobot-observer calibrate --tune``).
+
+For every setting of a grid (observer type, ``K_r``, ``filter_tau``; for the Kalman type its
+disturbance bandwidth, the noise covariances estimated from the data), on the user's
+collision-free recordings:
+
+1. the observer runs over every recording and ``calibrate_residuals`` (calibrate.py: threshold =
+   margin * max |r| moving, standstill widening at rest) gives the setting's *clean* thresholds:
+   no false alarm on these recordings, with the stated margin;
+2. a contact is a torque step added to the recordings themselves, on one joint at a time, at
+   ``onsets`` onset samples per recording (at rest and while moving, whatever the data hold), of
+   both signs, of size ``step_ratio`` x the *reference* setting's effective threshold at the onset
+   (the reference = the parameter file's own settings, calibrated the same way): every setting
+   is asked to find the same contacts;
+3. delay = time from the onset sample to the first sample the flag rises (|r| above the effective
+   threshold), a contact not flagged within ``window`` s is missed.
+
+The observer is linear in the torque (the friction estimate depends on q, qd only), so the
+residual of a recording with the step is the clean residual plus the step's response, computed
+here from the same recursions (first-order hold filter and update, or the Kalman step with the
+covariance at the onset); tests/test_tune.py checks that against run_offline on the recording
+with the step added. The setting chosen minimises the mean delay, a missed contact counting as
+``window``. ``K`` is not searched: it scales the residual and the clean thresholds alike, so it
+changes neither delay nor false alarms.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from cobot_observer_core import ArmModel, load_model
+from cobot_observer_core.observer import MomentumObserver
+from cobot_observer_core.observer_kalman import KalmanState, kalman_step
+from cobot_observer_core.params import Params
+
+from ..errors import UserError
+from ..recording import Recording, observe_recording
+from .calibrate import Calibration, calibrate_residuals
+
+K_R_GRID = (10.0, 25.0, 50.0, 100.0, 200.0, 400.0)          # [1/s]
+FILTER_GRID = (0.0, 0.005, 0.01, 0.02, 0.05)                # [s]
+KALMAN_BANDWIDTH = (25.0, 50.0, 100.0, 200.0, 400.0)        # [rad/s] disturbance bandwidth omega
+KALMAN_FILTER_GRID = (0.0, 0.01, 0.02)
+SETTLE = 1.0            # [s] no onset before this (observer start, the rest dwell)
+WINDOW = 0.5            # [s] a contact not flagged this long after its onset is missed
+MIN_RECORDING = SETTLE + WINDOW
+MIN_TOTAL = 6.0         # [s] of collision-free data in all
+CONTACT_FACTOR = 2.5    # a recording whose |r| exceeds this x the others' peak holds a contact
+
+
+@dataclass(frozen=True)
+class Setting:
+    type: str
+    K_r: float | None          # momentum
+    filter_tau: float
+    bandwidth: float | None    # kalman: omega [rad/s]
+
+    @property
+    def label(self) -> str:
+        if self.type == "kalman":
+            return f"kalman w={self.bandwidth:g} tau={self.filter_tau:g}"
+        return f"momentum K_r={self.K_r:g} tau={self.filter_tau:g}"
+
+
+@dataclass
+class Evaluated:
+    setting: Setting
+    observer: dict                       # the observer settings written for it
+    cal: Calibration
+    delays: np.ndarray                   # per contact [s], NaN = missed
+    at_rest: np.ndarray                  # per contact: the joint was at rest at the onset
+    window: float
+
+    @property
+    def missed(self) -> int:
+        return int(np.isnan(self.delays).sum())
+
+    @property
+    def score(self) -> float:
+        """Mean delay, a missed contact counting as the whole window [s]."""
+        return float(np.mean(np.where(np.isnan(self.delays), self.window, self.delays)))
+
+    def median(self, mask=None) -> float:
+        d = self.delays if mask is None else self.delays[mask]
+        d = d[~np.isnan(d)]
+        return float(np.median(d)) if d.size else math.nan
+
+    @property
+    def mean_threshold(self) -> float:
+        return float(np.mean(self.cal.thresholds))
+
+    def summary(self) -> dict:
+        return {"setting": self.setting.label, "type": self.setting.type, "K_r": self.setting.K_r,
+                "filter_tau": self.setting.filter_tau, "bandwidth": self.setting.bandwidth,
+                "score_s": self.score, "median_delay_s": self.median(),
+                "median_delay_rest_s": self.median(self.at_rest),
+                "median_delay_moving_s": self.median(~self.at_rest), "missed": self.missed,
+                "contacts": int(self.delays.size), "thresholds": self.cal.thresholds.tolist(),
+                "standstill_margin": self.cal.standstill_margin.tolist(),
+                "mean_threshold": self.mean_threshold}
+
+
+@dataclass
+class TuneResult:
+    reference: Evaluated
+    results: list[Evaluated]
+    chosen: Evaluated
+    params: Params                       # a copy of the input with the chosen observer settings
+    noise: dict                          # the Kalman noise estimated from the data, per joint
+    step_ratio: float
+    margin: float
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+def check_data(recs: list[Recording], names: list[str]) -> None:
+    """Enough collision-free data to tune, else UserError saying how much is needed."""
+    dur = [float(r.time[-1] - r.time[0]) for r in recs]
+    short = [f"{r.path} ({d:.2f} s)" for r, d in zip(recs, dur) if d < MIN_RECORDING]
+    if short:
+        raise UserError(f"--tune: recording(s) too short to place a contact: {', '.join(short)}; each needs "
+                        f">= {MIN_RECORDING:g} s ({SETTLE:g} s settling + {WINDOW:g} s to flag)")
+    if len(recs) < 2 or sum(dur) < MIN_TOTAL:
+        raise UserError(f"--tune needs at least 2 collision-free recordings and {MIN_TOTAL:g} s in all, got "
+                        f"{len(recs)} with {sum(dur):.2f} s")
+
+
+def estimate_noise(model: ArmModel, recs: list[Recording]) -> dict:
+    """Per-joint noise of the torque [N*m] and of the momentum M qd [N*m*s], from the data: a robust
+    standard deviation of second differences (1.4826 MAD / sqrt(6)), which smooth motion hardly enters."""
+    dyn = model.dynamics.instance()
+    tau_d2, p_d2 = [], []
+    for r in recs:
+        p, _ = dyn.observer_terms_batch(r.q, r.qd)
+        tau_d2.append(np.diff(r.tau, 2, axis=0))
+        p_d2.append(np.diff(p, 2, axis=0))
+
+    def sigma(x):
+        x = np.vstack(x)
+        return 1.4826 * np.median(np.abs(x - np.median(x, axis=0)), axis=0) / math.sqrt(6.0)
+    h = float(np.median(np.concatenate([np.diff(r.time) for r in recs])))
+    return {"torque": np.maximum(sigma(tau_d2), 1e-6), "momentum": np.maximum(sigma(p_d2), 1e-9), "h": h}
+
+
+def observer_settings(s: Setting, noise: dict) -> dict:
+    """The parameter file's observer entries for a setting. Kalman: the disturbance intensity for a
+    bandwidth omega given the torque noise, q_d = omega^2 h sigma_tau^2 (observer_kalman.py)."""
+    if s.type == "momentum":
+        return {"type": "momentum", "K_r": s.K_r, "filter_tau": s.filter_tau}
+    st, sp = noise["torque"], noise["momentum"]
+    qd = s.bandwidth ** 2 * noise["h"] * st * st
+    return {"type": "kalman", "filter_tau": s.filter_tau, "kalman_torque_noise": st.tolist(),
+            "kalman_momentum_noise": sp.tolist(), "kalman_disturbance_intensity": qd.tolist()}
+
+
+def grid(types=("momentum", "kalman")) -> list[Setting]:
+    out = []
+    if "momentum" in types:
+        out += [Setting("momentum", k, f, None) for f in FILTER_GRID for k in K_R_GRID]
+    if "kalman" in types:
+        out += [Setting("kalman", None, f, w) for f in KALMAN_FILTER_GRID for w in KALMAN_BANDWIDTH]
+    return out
+
+
+def _model(urdf, params: Params, observer: dict) -> ArmModel:
+    p = params.copy()
+    p.observer.update(observer)
+    return load_model(urdf, p)
+
+
+def _onsets(rec: Recording, n_on: int, window: float) -> np.ndarray:
+    t = rec.time
+    lo, hi = t[0] + SETTLE, t[-1] - window
+    times = np.linspace(lo, hi, n_on) if n_on > 1 else np.array([lo])
+    return np.unique(np.searchsorted(t, times))
+
+
+def step_response(model: ArmModel, t: np.ndarray, k0: np.ndarray, W: int) -> np.ndarray:
+    """(len(k0), W, n): the residual's response to a unit torque step in the tau column from sample
+    k0 on (zero before), over W samples, by the observer's own recursions from a zero state."""
+    obs = MomentumObserver(model)
+    n, m = model.n, len(k0)
+    unit = 1.0 / model.torque_scale                 # the measurement correction of the tau column
+    idx = np.minimum(k0[:, None] + np.arange(W)[None, :], len(t) - 1)
+    hh = t[idx] - t[np.maximum(idx - 1, 0)]          # h of each step (the first one: into the onset)
+    tau_f = obs.filter.tau
+    y = np.zeros((m, n))
+    u_prev = np.zeros((m, n))
+    beta_prev = np.zeros((m, n))
+    out = np.zeros((m, W, n))
+    if obs.type == "kalman":
+        P = kalman_covariance(model, t, k0 - 1)
+        st = KalmanState(n)
+        st.p_hat, st.P_pp, st.P_pd, st.P_dd = np.zeros((m, n)), P[0], P[1], P[2]
+    rp = np.zeros((m, n))
+    for i in range(W):
+        h = hh[:, i][:, None]
+        u = np.broadcast_to(unit, (m, n))
+        if tau_f == 0.0:
+            y = u.copy()
+        else:                                         # filters.LowPass, first-order hold
+            a = (1.0 / tau_f) * h
+            e, g = np.exp(-a), 1.0 + np.expm1(-a) / a
+            y = y * e + ((1.0 - e) * u_prev + g * (u - u_prev))
+        u_prev = u
+        beta = y
+        if obs.type == "kalman":
+            rp = kalman_step(st, rp, h, np.zeros((m, n)), beta_prev, beta, obs.kalman_torque_noise,
+                             obs.kalman_momentum_noise, obs.kalman_disturbance_intensity)
+        else:                                         # observer.py, p = 0
+            a = obs.K_r * h
+            e, g = np.exp(-a), 1.0 + np.expm1(-a) / a
+            rp = e * rp + (g - (1.0 - e)) * beta_prev - g * beta
+        beta_prev = beta
+        out[:, i] = obs.K * rp
+    return out
+
+
+def kalman_covariance(model: ArmModel, t: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """(3, len(at), n): the Kalman covariance (pp, pd, dd) after the samples ``at`` of a run over
+    time t (it depends on the time stamps only, not on the data)."""
+    obs = MomentumObserver(model)
+    n = model.n
+    st = KalmanState(n)
+    st.start(np.zeros(n), obs.kalman_momentum_noise)
+    want = {int(k): i for i, k in enumerate(at)}
+    out = np.zeros((3, len(at), n))
+    z = np.zeros(n)
+    for k in range(int(np.max(at)) + 1):
+        if k > 0:
+            kalman_step(st, z, float(t[k] - t[k - 1]), z, z, z, obs.kalman_torque_noise,
+                        obs.kalman_momentum_noise, obs.kalman_disturbance_intensity)
+        if k in want:
+            out[:, want[k]] = st.P_pp, st.P_pd, st.P_dd
+    return out
+
+
+def evaluate(urdf, params: Params, setting: Setting, observer: dict, recs: list[Recording],
+             onsets: list[np.ndarray], sizes: list[np.ndarray] | None, margin: float, rest_weight: float,
+             window: float) -> tuple[Evaluated, list]:
+    """Clean thresholds and the delays of the injected contacts for one setting. ``sizes``
+    (per recording (onsets, n)): the contact sizes; None = step_ratio is applied by the caller
+    (the reference run returns its effective thresholds at the onsets instead)."""
+    model = _model(urdf, params, observer)
+    runs = [observe_recording(model, r) for r in recs]
+    cal = calibrate_residuals([(o.r, o.rest_weight) for o in runs], model.joint_names, margin,
+                              model.settings.standstill_velocity, rest_weight,
+                              cap=model.static_friction_level())
+    delays, rest, effs = [], [], []
+    for rec, o, k0, c in zip(recs, runs, onsets, sizes or [None] * len(recs)):
+        eff = cal.effective(o.rest_weight)
+        effs.append(eff[k0])
+        if c is None:
+            continue
+        t = rec.time
+        W = int(np.max(np.searchsorted(t, t[k0] + window, side="right") - k0))
+        W = max(2, min(W, len(t) - int(k0.min())))
+        resp = step_response(model, t, k0, W)
+        idx = np.minimum(k0[:, None] + np.arange(W)[None, :], len(t) - 1)
+        r0, th = o.r[idx], eff[idx]                  # (onsets, W, n)
+        dt = t[idx] - t[k0][:, None]
+        for sign in (1.0, -1.0):
+            above = np.abs(r0 + sign * c[:, None, :] * resp) > th
+            above &= (dt <= window + 1e-12)[:, :, None]
+            first = np.argmax(above, axis=1)         # (onsets, n)
+            hit = above.any(axis=1)
+            d = np.where(hit, np.take_along_axis(dt[:, :, None].repeat(o.r.shape[1], 2),
+                                                 first[:, None, :], 1)[:, 0, :], np.nan)
+            delays.append(d.ravel())
+            rest.append((o.rest_weight[k0] >= rest_weight).ravel())
+    ev = Evaluated(setting, observer, cal, np.concatenate(delays) if delays else np.zeros(0),
+                   np.concatenate(rest) if rest else np.zeros(0, bool), window)
+    return ev, effs
+
+
+def check_contacts(urdf, params: Params, observer: dict, recs: list[Recording]) -> None:
+    """Refuse a recording whose residual (the reference setting) exceeds CONTACT_FACTOR x the peak
+    of all the other recordings on some joint: it holds a contact (or motion the others lack)."""
+    model = _model(urdf, params, observer)
+    peaks = np.array([np.abs(observe_recording(model, r).r).max(axis=0) for r in recs])
+    for i, r in enumerate(recs):
+        others = np.delete(peaks, i, axis=0).max(axis=0)
+        ratio = peaks[i] / np.maximum(others, 1e-9)
+        j = int(np.argmax(ratio))
+        if ratio[j] > CONTACT_FACTOR:
+            res = observe_recording(model, r)
+            k = int(np.argmax(np.abs(res.r[:, j])))
+            raise UserError(f"--tune: {r.path} looks like it holds a contact: joint {model.joint_names[j]}'s "
+                            f"residual reaches {ratio[j]:.1f}x the other recordings' peak at t = {r.time[k]:.2f} s; "
+                            f"tune on collision-free recordings only (remove it)")
+
+
+def tune(urdf, params: Params, recs: list[Recording], *, margin: float, rest_weight: float,
+         step_ratio: float = 1.5, types=("momentum", "kalman"), onsets: int = 12, window: float = WINDOW,
+         progress: bool = True) -> TuneResult:
+    """Search the grid; returns the chosen setting and every setting's delays (module docstring)."""
+    from ..progress import bar
+    base = load_model(urdf, params)
+    check_data(recs, base.joint_names)
+    noise = estimate_noise(base, recs)
+    o = params.observer
+    ref_obs = {k: o[k] for k in ("type", "K_r", "filter_tau", "kalman_torque_noise", "kalman_momentum_noise",
+                                 "kalman_disturbance_intensity")}
+    check_contacts(urdf, params, ref_obs, recs)
+    ons = [_onsets(r, onsets, window) for r in recs]
+    ref_setting = Setting(o["type"], o["K_r"] if np.isscalar(o["K_r"]) else None, float(o["filter_tau"]), None)
+    _, effs = evaluate(urdf, params, ref_setting, ref_obs, recs, ons, None, margin, rest_weight, window)
+    sizes = [step_ratio * e for e in effs]
+    ref, _ = evaluate(urdf, params, ref_setting, ref_obs, recs, ons, sizes, margin, rest_weight, window)
+    results = []
+    for s in bar(grid(types), desc="tune", unit="setting", disable=not progress):
+        ev, _ = evaluate(urdf, params, s, observer_settings(s, noise), recs, ons, sizes, margin, rest_weight,
+                         window)
+        results.append(ev)
+    chosen = min(results + [ref], key=lambda e: (e.score, e.missed))
+    p = params.copy()
+    p.observer.update(chosen.observer)
+    notes = []
+    if chosen is ref:
+        notes.append("no setting of the grid is faster than the parameter file's own: kept")
+    return TuneResult(ref, results, chosen, p, {k: (v.tolist() if hasattr(v, "tolist") else v)
+                                                  for k, v in noise.items()},
+                      step_ratio, margin, float(sum(r.time[-1] - r.time[0] for r in recs)), notes)
+
