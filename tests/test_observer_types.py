@@ -160,3 +160,33 @@ def test_fmu_refuses_an_unknown_observer_type(fmus):
         except Exception:
             raised = True
         assert raised and any("observer_type = 7 is invalid" in m for _, m in inst.log), fmu
+
+
+def test_campaign_takes_the_type(tmp_path):
+    """The tiny CI campaign (tests/test_campaign.py, which runs it with the momentum type) with the Kalman
+    type: the spec's observer.type reaches the observer FMUs (observer_type), the summary and the
+    calibrated parameter file, and the ROC is that of the Kalman observer (side by side in docs/latency)."""
+    import json as _json
+    from cobot_observer.cli import main
+    from cobot_observer.detection.campaign_spec import expand, load_campaign
+    from test_campaign import _spec
+    kal = {"K_r": 25.0, "K": 0.95, "type": "kalman", "kalman_torque_noise": 0.05,
+           "kalman_momentum_noise": 0.002, "kalman_disturbance_intensity": 400.0}
+    sp = load_campaign(_spec(tmp_path, observer=kal))
+    runs = expand(sp, ("plant.fmu", "observer.fmu"))
+    assert all(r["observers"]["compensated"]["observer_type"] == 1 for r in runs)
+    with pytest.raises(ModelError, match="observer.type 'x' is unknown"):
+        load_campaign(_spec(tmp_path, observer={"type": "x"}))
+    auc = {}
+    for typ, obs in (("kalman", kal),):
+        d = tmp_path / typ
+        d.mkdir()
+        out = d / "out"
+        assert main(["campaign", str(_spec(d, observer=obs)), "--out", str(out), "--workers", "1"]) == 0
+        s = _json.loads((out / "summary.json").read_text())
+        assert s["observer_type"] == typ
+        assert load_params(out / "calibrated_params.json").observer["type"] == typ
+        auc[typ] = s["roc"]["compensated"]["auc"]
+        assert (out / "roc.png").is_file()
+    assert all(0.0 <= a <= 1.0 for a in auc.values())
+    print(f"campaign ROC AUC (threshold scale): {auc}")

@@ -59,6 +59,7 @@ def run_campaign(spec_path, out_dir, scheduler: str | None = None, workers: int 
                "execution": {"computed": ex.done, "skipped": ex.skipped, "failed": ex.failed,
                              "wall_s": ex.wall_s, "where": ex.where},
                "fmus": {"plant": str(plant_fmu), "observer": str(obs_fmu), "plant_params": str(plant_params)},
+               "observer_type": res["observer_type"],
                "settle_s": sp["_settle"], "calibration": res["calibration"], "summary": res["summary"],
                "min_force": res["min_force"], "roc": res["roc"], "roc_uniform": res["roc_uniform"]}
     with staged_output(out_dir) as stage:

@@ -129,6 +129,8 @@ def report_markdown(command: str, sp: dict, res: dict, ex: Execution) -> str:
          f"{res['runs_present'] - n_free} with contact; {n_held} on held-out trajectories). This invocation: "
          f"{ex.done} computed, {ex.skipped} already on disk, {len(ex.failed)} failed, on {ex.where} in "
          f"{ex.wall_s:.0f} s."), "",
+         f"Observer type: {res['observer_type']} (params.OBSERVER_TYPES; the spec's observer.type or the "
+         "parameter file's).", "",
          (f"Calibration: margin {sp['_calibration']['margin']:g} over the collision-free runs of the "
           f"calibration trajectories; settle after contact {sp['_settle']:.3g} s (excluded from false "
           "alarms)."), "",

@@ -120,6 +120,15 @@ def load_campaign(path: str | Path) -> dict:
     sp["_calibration"] = cal
     obs = dict(sp.get("observer", {}))
     obs.pop("friction_compensation", None)
+    # observer.type as in a parameter file ("momentum" / "kalman") -> the FMU's observer_type; the
+    # kalman_* settings keep their names (they are FMU parameters too); absent: the params file's type
+    typ = obs.pop("type", None)
+    if typ is not None:
+        from cobot_observer_core.params import OBSERVER_TYPES
+        if typ not in OBSERVER_TYPES:
+            raise ModelError(f"{w}: observer.type {typ!r} is unknown (allowed: {', '.join(OBSERVER_TYPES)})")
+        obs["observer_type"] = OBSERVER_TYPES.index(typ)
+    sp["_observer_type"] = typ if typ is not None else model.settings.type
     sp["_observer"] = obs
     sp["_model"] = model
     ftau = float(obs.get("filter_tau", model.settings.filter_tau))

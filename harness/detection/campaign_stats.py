@@ -144,6 +144,12 @@ def derive(sp: dict, runs: list[dict], runs_dir: Path, params_in: Params) -> dic
             "delays": delays.tolist(),
         }
     out["summary"] = summary
+    params_in = params_in.copy()
+    params_in.observer["type"] = sp["_observer_type"]       # the type the runs' observers ran
+    for k in ("kalman_torque_noise", "kalman_momentum_noise", "kalman_disturbance_intensity"):
+        if k in sp["_observer"]:
+            params_in.observer[k] = sp["_observer"][k]
+    out["observer_type"] = sp["_observer_type"]
     p_comp = calibrated_params(params_in, cal["compensated"])
     p_unc = params_in.copy()
     p_unc.observer["friction_compensation"] = False
