@@ -190,3 +190,25 @@ def test_campaign_takes_the_type(tmp_path):
         assert (out / "roc.png").is_file()
     assert all(0.0 <= a <= 1.0 for a in auc.values())
     print(f"campaign ROC AUC (threshold scale): {auc}")
+
+
+def test_kalman_fmu_state_rollback_repeats_the_same_outputs(fmus):
+    """get/set FMU state holds the Kalman filter's state (momentum estimate, covariance) too."""
+    m = fmus["model"]
+    t, q, qd, tau = motion(m, 300, 5)
+    tau[150:, 2] += 15.0
+    for fmu in ("py", "native"):
+        drv = Driver(fmus[fmu], fmu)
+        for k in range(150):
+            drv.step(t[k], np.concatenate([q[k], qd[k], tau[k]]))
+        st = drv.I.fmu.getFMUstate()
+        for k in range(150, 300):
+            drv.step(t[k], np.concatenate([q[k], qd[k], tau[k]]))
+        first = drv.arrays(m.n)[0][150:].copy()
+        drv.I.fmu.setFMUstate(st)
+        drv.rows = drv.rows[:150]
+        for k in range(150, 300):
+            drv.step(t[k], np.concatenate([q[k], qd[k], tau[k]]))
+        again = drv.arrays(m.n)[0][150:]
+        assert np.abs(first[:, 2]).max() > 5.0
+        np.testing.assert_array_equal(again, first)

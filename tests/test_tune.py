@@ -218,3 +218,42 @@ def test_tune_on_shared_ur10e_recordings(tmp_path):
     assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, files),
                  str(D / "20_01_22-push_pose_1.csv"), "--tune", "--out", str(out2)]) != 0
     assert not out2.exists()
+
+
+@pytest.fixture(scope="module")
+def plant_recordings(tmp_path_factory):
+    """ArmPlant runs (cobot6r, LuGre stick-slip truth the observer does not model), 3 s at 250 Hz:
+    three free Fourier motions and one pose hold; one run with a 25 N pulse on the forearm at 2 s.
+    250 Hz keeps the test short (1 kHz and 100 Hz jittered: the tests above, docs/latency/)."""
+    from cobot_observer.studies.latency_plant import LINKS, plant_runs
+    d = tmp_path_factory.mktemp("plant")
+    specs = [{"seed": s, "duration": 3.0} for s in (1, 2, 3)] + [{"seed": 4, "duration": 3.0, "hold": True}]
+    specs.append({"seed": 9, "duration": 3.0, "force": (*LINKS[0], 25.0, 2.0)})
+    files, runs = [], plant_runs(specs, 250.0)
+    for i, run in enumerate(runs):
+        f = d / f"plant_{i}.csv"
+        write_csv(f, recording_columns(run.rec.time, run.rec.q, run.rec.qd, run.rec.tau))
+        files.append(f)
+    return files, runs[-1].onset
+
+
+def test_tune_on_plant_runs(plant_recordings, tmp_path):
+    from cobot_observer.build import model_files
+    files, onset = plant_recordings
+    urdf, params = model_files("cobot6r")
+    out, rep = tmp_path / "tuned.json", tmp_path / "rep"
+    assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, files[:4]), "--tune",
+                 "--out", str(out), "--report", str(rep)]) == 0
+    js = json.loads((rep / "tune.json").read_text())
+    assert js["chosen"]["score_s"] <= js["reference"]["score_s"]
+    assert js["chosen"]["cv_false_alarms"] <= js["reference"]["cv_false_alarms"]
+    # the contact run: flagged after its known onset, not before
+    m = load_model(urdf, load_params(out))
+    rec = read_recording(files[4], m.n)
+    res = run_offline(m, rec.time, rec.q, rec.qd, rec.tau)
+    k0 = int(np.searchsorted(rec.time, onset))
+    assert onset == pytest.approx(2.0, abs=5e-3)
+    assert res.collision_any[k0:].any()
+    # and it is refused as tuning data: it holds a contact
+    assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, files), "--tune",
+                 "--out", str(tmp_path / "x.json")]) != 0

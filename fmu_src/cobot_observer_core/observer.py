@@ -22,6 +22,9 @@ linear between samples (first-order hold):
     a = K_r h,  e = exp(-a),  g = 1 - (1 - e)/a
     r'_k = e r'_{k-1} + (1 - e)((p_k - p_{k-1})/h - beta_{k-1}) - g (beta_k - beta_{k-1})
 
+Observer types (``observer.type``): "momentum" is the update above; "kalman" replaces it by the
+Kalman momentum observer of observer_kalman.py (same inputs p, beta; r' is its disturbance estimate).
+
 Signal chain per sample (the same functions serve the FMU and the offline path):
   1. measurement correction: tau <- (tau - offset)/scale; q, qd delayed by time_delay
   2. friction estimate tau_f_hat on raw (default) or prefiltered q, qd

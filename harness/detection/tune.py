@@ -19,8 +19,14 @@ The observer is linear in the torque (the friction estimate depends on q, qd onl
 residual of a recording with the step is the clean residual plus the step's response, computed
 here from the same recursions (first-order hold filter and update, or the Kalman step with the
 covariance at the onset); tests/test_tune.py checks that against run_offline on the recording
-with the step added. The setting chosen minimises the mean delay, a missed contact counting as
-``window``. ``K`` is not searched: it scales the residual and the clean thresholds alike, so it
+with the step added.
+
+4. false alarms out of sample: each recording in turn is left out, the thresholds calibrated on the
+   others, and the alarm events on the left-out one counted (``cv_false_alarms``).
+
+The setting chosen minimises the mean delay, a missed contact counting as ``window``, among the
+settings with no more left-out false alarms than the reference (zero on the recordings themselves
+holds for every setting by construction; this is what says a setting generalises). ``K`` is not searched: it scales the residual and the clean thresholds alike, so it
 changes neither delay nor false alarms.
 """
 from __future__ import annotations
@@ -34,6 +40,7 @@ from cobot_observer_core.observer import MomentumObserver
 from cobot_observer_core.observer_kalman import KalmanState, kalman_step
 from cobot_observer_core.params import Params
 
+from ..cosim.metrics import segments
 from ..errors import UserError
 from ..recording import Recording, observe_recording
 from .calibrate import Calibration, calibrate_residuals
@@ -71,6 +78,7 @@ class Evaluated:
     delays: np.ndarray                   # per contact [s], NaN = missed
     at_rest: np.ndarray                  # per contact: the joint was at rest at the onset
     window: float
+    cv_false_alarms: int = 0             # alarm events on each recording left out of the calibration
 
     @property
     def missed(self) -> int:
@@ -96,7 +104,7 @@ class Evaluated:
                 "score_s": self.score, "median_delay_s": self.median(),
                 "median_delay_rest_s": self.median(self.at_rest),
                 "median_delay_moving_s": self.median(~self.at_rest), "missed": self.missed,
-                "contacts": int(self.delays.size), "thresholds": self.cal.thresholds.tolist(),
+                "contacts": int(self.delays.size), "cv_false_alarms": self.cv_false_alarms, "thresholds": self.cal.thresholds.tolist(),
                 "standstill_margin": self.cal.standstill_margin.tolist(),
                 "mean_threshold": self.mean_threshold}
 
@@ -247,6 +255,12 @@ def evaluate(urdf, params: Params, setting: Setting, observer: dict, recs: list[
     cal = calibrate_residuals([(o.r, o.rest_weight) for o in runs], model.joint_names, margin,
                               model.settings.standstill_velocity, rest_weight,
                               cap=model.static_friction_level())
+    pairs = [(o.r, o.rest_weight) for o in runs]
+    cv = 0
+    for i in range(len(runs)):
+        ci = calibrate_residuals(pairs[:i] + pairs[i + 1:], model.joint_names, margin,
+                                 model.settings.standstill_velocity, rest_weight, cap=model.static_friction_level())
+        cv += len(segments(ci.flags(*pairs[i]).any(axis=1)))
     delays, rest, effs = [], [], []
     for rec, o, k0, c in zip(recs, runs, onsets, sizes or [None] * len(recs)):
         eff = cal.effective(o.rest_weight)
@@ -270,7 +284,7 @@ def evaluate(urdf, params: Params, setting: Setting, observer: dict, recs: list[
             delays.append(d.ravel())
             rest.append((o.rest_weight[k0] >= rest_weight).ravel())
     ev = Evaluated(setting, observer, cal, np.concatenate(delays) if delays else np.zeros(0),
-                   np.concatenate(rest) if rest else np.zeros(0, bool), window)
+                   np.concatenate(rest) if rest else np.zeros(0, bool), window, cv)
     return ev, effs
 
 
@@ -313,7 +327,8 @@ def tune(urdf, params: Params, recs: list[Recording], *, margin: float, rest_wei
         ev, _ = evaluate(urdf, params, s, observer_settings(s, noise), recs, ons, sizes, margin, rest_weight,
                          window)
         results.append(ev)
-    chosen = min(results + [ref], key=lambda e: (e.score, e.missed))
+    ok = [e for e in results + [ref] if e.cv_false_alarms <= ref.cv_false_alarms]
+    chosen = min(ok, key=lambda e: (e.score, e.missed))
     p = params.copy()
     p.observer.update(chosen.observer)
     notes = []

@@ -22,8 +22,9 @@ def plot_curve(path: Path, res: TuneResult, title: str = "") -> None:
         x = [e.mean_threshold for e in ev]
         y = [1e3 * e.score for e in ev]
         c = [e.missed / max(e.delays.size, 1) for e in ev]
-        sc = ax.scatter(x, y, c=c, cmap="viridis_r", vmin=0, vmax=1, marker=mk, label=typ, edgecolors="k",
-                        linewidths=0.4)
+        bad = [e.cv_false_alarms > res.reference.cv_false_alarms for e in ev]
+        sc = ax.scatter(x, y, c=c, cmap="viridis_r", vmin=0, vmax=1, marker=mk, label=typ,
+                        edgecolors=["tab:red" if b else "k" for b in bad], linewidths=[1.6 if b else 0.4 for b in bad])
     fig.colorbar(sc, ax=ax, label="share of contacts missed")
     r, ch = res.reference, res.chosen
     ax.scatter([r.mean_threshold], [1e3 * r.score], marker="*", s=220, c="tab:red",
@@ -32,7 +33,8 @@ def plot_curve(path: Path, res: TuneResult, title: str = "") -> None:
                edgecolors="tab:blue", linewidths=2, label=f"chosen: {ch.setting.label}")
     ax.set_xlabel("smallest clean threshold, mean over joints [N·m]")
     ax.set_ylabel("mean detection delay [ms] (a miss counts as the window)")
-    ax.set_title(title or f"contact = {res.step_ratio:g}x the parameter file's threshold")
+    ax.set_title((title or f"contact = {res.step_ratio:g}x the parameter file's threshold")
+                 + "\nred edge: more left-out false alarms than the parameter file (not eligible)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
@@ -48,23 +50,26 @@ def markdown(res: TuneResult, command: str) -> str:
              f"{res.step_ratio:g}x the parameter file's own effective threshold (at rest: widened) added to the "
              f"recordings on one joint at a time, both signs, at {ch.delays.size // 2} (onset, joint) pairs; "
              f"delay = onset sample -> first flagged sample; not flagged within {ch.window:g} s = missed; "
-             f"score = mean delay, a miss counting as {ch.window:g} s. `K` is not searched (it scales residual "
-             "and thresholds alike).", "",
+             f"score = mean delay, a miss counting as {ch.window:g} s. Out-of-sample false alarms: each "
+             "recording left out in turn, thresholds from the others, alarm events on it counted. `K` is not "
+             "searched (it scales residual and thresholds alike).", "",
              f"**Chosen: {ch.setting.label}**: score {1e3 * ch.score:.0f} ms, median delay "
              f"{1e3 * ch.median():.0f} ms (at rest {1e3 * ch.median(ch.at_rest):.0f}, moving "
              f"{1e3 * ch.median(~ch.at_rest):.0f}), {ch.missed}/{ch.delays.size} missed; the parameter "
              f"file's {r.setting.label}: score {1e3 * r.score:.0f} ms, median {1e3 * r.median():.0f} ms, "
-             f"{r.missed} missed. Why: lowest score of the {len(res.results)} settings tried "
-             "(a faster setting with a higher clean threshold misses more of the same contacts).", ""]
+             f"{r.missed} missed, {r.cv_false_alarms} left-out false alarms. Why: the lowest score of the "
+             f"{len(res.results)} settings tried among those with no more left-out false alarms than the parameter "
+             f"file's ({ch.cv_false_alarms} <= {r.cv_false_alarms}); a faster setting with a higher clean "
+             "threshold misses more of the same contacts.", ""]
     lines += [f"- {n}" for n in res.notes]
     lines += ["", "![delay vs threshold](tune_curve.png)", "",
-              "| setting | score [ms] | median delay [ms] | at rest | moving | missed | mean threshold [N·m] |",
-              "|---|---|---|---|---|---|---|"]
+              "| setting | score [ms] | median delay [ms] | at rest | moving | missed | left-out false alarms "
+              "| mean threshold [N·m] |", "|---|---|---|---|---|---|---|---|"]
     for e in sorted(res.results + [r], key=lambda e: e.score):
         tag = " (parameter file)" if e is r else (" **chosen**" if e is ch else "")
         lines.append(f"| {e.setting.label}{tag} | {1e3 * e.score:.0f} | {1e3 * e.median():.0f} | "
                      f"{1e3 * e.median(e.at_rest):.0f} | {1e3 * e.median(~e.at_rest):.0f} | {e.missed}/{e.delays.size} | "
-                     f"{e.mean_threshold:.2f} |")
+                     f"{e.cv_false_alarms} | {e.mean_threshold:.2f} |")
     lines += ["", "Kalman noise estimated from the data (per joint): torque "
               + ", ".join(f"{x:.3g}" for x in res.noise["torque"]) + " N·m, momentum "
               + ", ".join(f"{x:.3g}" for x in res.noise["momentum"]) + " N·m·s (median step "

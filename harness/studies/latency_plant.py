@@ -29,8 +29,10 @@ from ..recording import Recording, observe_recording
 
 REPO = Path(__file__).resolve().parents[2]
 PLANT_PARAMS = REPO / "models" / "cobot6r" / "plant_stick_slip.json"
+FORCES = (5.0, 10.0, 20.0, 40.0)           # [N] contact pulses, 0.5 s
 NOISE = {"noise_q": 2e-5, "noise_qd": 2e-3, "noise_tau": 0.05}
-LINKS = ("forearm_link", "upper_arm_link", "wrist_1_link")
+#: (link, point in the link frame [m]): off the joint axes, so the force has a lever (campaign_small's points)
+LINKS = (("forearm_link", [-0.2422, 0.0, 0.0265]), ("wrist_1_link", [0.0, 0.0, 0.0]))
 
 
 @dataclass
@@ -45,8 +47,8 @@ def _plant_params(seed: int, duration: float, hold: bool, force: tuple | None) -
          "fourier_frequency": 0.25, "fourier_harmonics": 3, "fourier_seed": seed, "t_start": 0.0,
          "duration": duration, "seed": 100 + seed, **NOISE}
     if force is not None:
-        link, mag, start = force
-        p.update({"force_link": link, "force_direction": [0, 0, 1], "force_magnitude": mag,
+        link, point, mag, start = force
+        p.update({"force_link": link, "force_point": point, "force_direction": [0, 0, 1], "force_magnitude": mag,
                   "force_start": start, "force_duration": 0.5})
     return p
 
@@ -71,10 +73,11 @@ def plant_runs(specs: list[dict], rate: float, cache: Path | None = None) -> lis
 
 
 def standard_specs(duration: float = 6.0) -> dict[str, list[dict]]:
-    tune = [{"seed": s, "duration": duration} for s in (1, 2, 3)] + [{"seed": 4, "duration": duration, "hold": True}]
-    held = [{"seed": s, "duration": duration} for s in (11, 12)] + [{"seed": 13, "duration": duration, "hold": True}]
-    contact = [{"seed": 20 + i, "duration": duration, "hold": i % 3 == 2,
-                "force": (LINKS[i % len(LINKS)], 25.0, 2.0 + 0.5 * i)} for i in range(6)]
+    tune = [{"seed": s, "duration": duration} for s in (1, 2, 3, 4, 5)] + [{"seed": 6, "duration": duration, "hold": True}]
+    held = [{"seed": s, "duration": duration} for s in (11, 12, 13)] + [{"seed": 14, "duration": duration, "hold": True}]
+    # forces from near the thresholds to well above (the ROC needs contacts some settings miss)
+    contact = [{"seed": 20 + i, "duration": duration, "hold": i % 4 == 3,
+                "force": (*LINKS[i % len(LINKS)], FORCES[i // 2], 2.0 + 0.4 * i)} for i in range(8)]
     return {"tune": tune, "held": held, "contact": contact}
 
 
@@ -136,10 +139,14 @@ def compare(runs: dict[str, list[PlantRun]], margin: float = 1.2) -> tuple[T.Tun
     params = load_params(params_path)
     params.observer.update({"K_r": 25.0, "filter_tau": 0.05, "type": "momentum"})     # the paper's
     res = T.tune(urdf, params, [r.rec for r in runs["tune"]], margin=margin, rest_weight=0.5)
-    best_k = min((e for e in res.results if e.setting.type == "kalman"), key=lambda e: e.score)
+    ok = [e for e in res.results if e.cv_false_alarms <= res.reference.cv_false_alarms]
+    best = {t: min((e for e in ok if e.setting.type == t), key=lambda e: e.score, default=None)
+            for t in ("momentum", "kalman")}
     rows = {"paper": assess(urdf, params, res.reference, runs["held"], runs["contact"]),
-            "tuned": assess(urdf, params, res.chosen, runs["held"], runs["contact"]),
-            "best kalman": assess(urdf, params, best_k, runs["held"], runs["contact"])}
+            "tuned": assess(urdf, params, res.chosen, runs["held"], runs["contact"])}
+    for t, e in best.items():
+        if e is not None:
+            rows[f"best {t}"] = assess(urdf, params, e, runs["held"], runs["contact"])
     return res, rows
 
 
