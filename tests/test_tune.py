@@ -229,12 +229,13 @@ def plant_recordings(tmp_path_factory):
     d = tmp_path_factory.mktemp("plant")
     specs = [{"seed": s, "duration": 3.0} for s in (1, 2, 3)] + [{"seed": 4, "duration": 3.0, "hold": True}]
     specs.append({"seed": 9, "duration": 3.0, "force": (*LINKS[0], 25.0, 2.0)})
+    specs += [{"seed": s, "duration": 3.0, "hold": True} for s in (5, 6)]     # pose holding only: 3, 5, 6
     files, runs = [], plant_runs(specs, 250.0)
     for i, run in enumerate(runs):
         f = d / f"plant_{i}.csv"
         write_csv(f, recording_columns(run.rec.time, run.rec.q, run.rec.qd, run.rec.tau))
         files.append(f)
-    return files, runs[-1].onset
+    return files, runs[4].onset
 
 
 def test_tune_on_plant_runs(plant_recordings, tmp_path):
@@ -255,5 +256,20 @@ def test_tune_on_plant_runs(plant_recordings, tmp_path):
     assert onset == pytest.approx(2.0, abs=5e-3)
     assert res.collision_any[k0:].any()
     # and it is refused as tuning data: it holds a contact
-    assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, files), "--tune",
+    assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, files[:5]), "--tune",
                  "--out", str(tmp_path / "x.json")]) != 0
+
+
+def test_tune_on_pose_holding_data_only(plant_recordings, tmp_path):
+    from cobot_observer.build import model_files
+    files, _ = plant_recordings
+    urdf, params = model_files("cobot6r")
+    hold = [files[3], files[5], files[6]]
+    out, rep = tmp_path / "tuned.json", tmp_path / "rep"
+    assert main(["calibrate", "--urdf", str(urdf), "--params", str(params), *map(str, hold), "--tune",
+                 "--tune-types", "momentum", "--out", str(out), "--report", str(rep)]) == 0
+    js = json.loads((rep / "tune.json").read_text())
+    ch = js["chosen"]
+    assert ch["median_delay_rest_s"] == ch["median_delay_rest_s"]            # contacts at rest were flagged
+    assert ch["median_delay_moving_s"] != ch["median_delay_moving_s"]        # NaN: no moving onset
+    assert ch["type"] == "momentum" and len(js["settings"]) == len(T.grid(("momentum",)))
