@@ -147,6 +147,9 @@ def compare(runs: dict[str, list[PlantRun]], margin: float = 1.2) -> tuple[T.Tun
     for t, e in best.items():
         if e is not None:
             rows[f"best {t}"] = assess(urdf, params, e, runs["held"], runs["contact"])
+    # the stated contact size decides: tuned for contacts of 3x the threshold (--step-ratio 3)
+    big = T.tune(urdf, params, [r.rec for r in runs["tune"]], margin=margin, rest_weight=0.5, step_ratio=3.0)
+    rows["tuned, --step-ratio 3"] = assess(urdf, params, big.chosen, runs["held"], runs["contact"])
     return res, rows
 
 
