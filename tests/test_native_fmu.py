@@ -548,3 +548,22 @@ def test_cli_build_native(tmp_path):
     urdf, _ = model_files("cobot6r")
     cp = _cli("build", "--native", "--urdf", urdf, "--params", bad, "--out", tmp_path / "x")
     assert cp.returncode == 2 and "time_delay" in cp.stderr and "Traceback" not in cp.stderr
+
+
+@pytest.mark.parametrize("effect, parameters", [
+    ("load_dependent_friction", {"mu": 0.05}),
+    ("friction_drift", {"fc_start": 2.0, "fc_end": 0.5, "time_constant": 30.0})])
+def test_native_build_refuses_effects_the_kernel_does_not_evaluate(tmp_path, effect, parameters):
+    """The native FMU runs only the compiled kernel: a model with a numpy-only effect is refused,
+    with one error line naming the effect, and nothing is written."""
+    urdf, params = model_files("cobot6r")
+    d = json.loads(Path(params).read_text())
+    d["effects"].append({"effect": effect, "joint": "j2", "parameters": parameters})
+    p = tmp_path / "p.json"
+    p.write_text(json.dumps(d))
+    out = tmp_path / "fmus"
+    r = _cli("build", "--native", "--urdf", str(urdf), "--params", str(p), "--out", str(out))
+    assert r.returncode != 0
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and effect in err[0] and "native" in err[0], r.stderr
+    assert not list(out.glob("*.fmu")) if out.exists() else True
