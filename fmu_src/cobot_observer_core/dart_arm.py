@@ -243,6 +243,20 @@ class DartArm(ContactMixin):
         inertia.setSpatialTensor(inertia.getSpatialTensor() + point)
         body.setInertia(inertia)
 
+    def set_link_inertial(self, link: str, mass: float, com, inertia: np.ndarray) -> None:
+        """Replace ``link``'s inertial: mass [kg], com [m] in its frame, inertia (3, 3) [kg m^2] about
+        the COM with link-frame axes (effect ``link_inertial``). DART keeps links on fixed joints as
+        their own body nodes, so this changes that link only."""
+        body = self._body(link)
+        I = np.asarray(inertia, dtype=float).reshape(3, 3)
+        if not (mass > 0 and np.all(np.isfinite(I))):
+            raise ValueError(f"link {link!r}: mass must be > 0 and the inertia finite")
+        new = dart.dynamics.Inertia()
+        new.setMass(float(mass))
+        new.setLocalCOM(_vec3(com, "link com"))
+        new.setMoment(I)
+        body.setInertia(new)
+
     @property
     def link_names(self) -> list[str]:
         """Names of all links (DART body nodes), including fixed-joint links."""

@@ -92,11 +92,15 @@ class RigidBodyModel:
 
     ``rotor_inertia`` (n,) is added to M's diagonal. ``payload`` is an optional
     (mass, com) point mass on the last moving link (com in that link's frame).
+    ``link_inertials``: {joint index: (mass, com, inertia six or None)}, the corrected inertial
+    of that joint's child link (effect ``link_inertial``, conventions in :mod:`.inertials`).
     """
 
-    def __init__(self, urdf_path: str | Path, rotor_inertia=None, payload=None):
+    def __init__(self, urdf_path: str | Path, rotor_inertia=None, payload=None, link_inertials=None):
         self.urdf_path = str(urdf_path)
         self.model = build_pinocchio_model(urdf_path)
+        for j, value in sorted((link_inertials or {}).items()):
+            self._replace_link_inertial(j, *value)
         if payload is not None and payload[0] > 0:
             mass, com = payload
             last = self.model.njoints - 1
@@ -111,6 +115,27 @@ class RigidBodyModel:
         M = pin.crba(self.model, self.data, np.linspace(0.3, 1.1, self.n))
         self.crba_symmetric = bool(self.n == 1 or np.any(np.tril(M, -1)))
         self.gravity_vector = np.array(self.model.gravity.linear)
+
+    def _replace_link_inertial(self, j: int, mass: float, com, inertia) -> None:
+        """Replace the URDF inertial of joint j's child link in pinocchio's body of joint j + 1.
+
+        pinocchio merges the links hanging on fixed joints into the body of their moving joint
+        (expressed in the joint frame, which is the child link's frame): only this link's share is
+        swapped, pi_body <- pi_body - pi_urdf + pi_new (pinocchio's 10 parameters are additive).
+        """
+        from .inertials import dynamic_params, inertia_matrix, urdf_link_inertial
+        jid = j + 1
+        old = urdf_link_inertial(self.urdf_path, self.model.names[jid])
+        I_new = old.inertia if inertia is None else inertia_matrix(inertia)
+        pi = (self.model.inertias[jid].toDynamicParameters() - dynamic_params(old.mass, old.com, old.inertia)
+              + dynamic_params(float(mass), np.asarray(com, dtype=float), I_new))
+        self.model.inertias[jid] = pin.Inertia.FromDynamicParameters(pi)
+
+    def body_regressor(self, q, qd, qdd) -> np.ndarray:
+        """d(tau)/d(pi) of every body's 10 inertial parameters (pinocchio's joint-torque regressor),
+        (n, n, 10): [joint torque, body, parameter]."""
+        Y = pin.computeJointTorqueRegressor(self.model, self.data, q, qd, qdd)
+        return Y.reshape(self.n, self.n, 10).copy()
 
     def instance(self) -> "RigidBodyModel":
         """The same model with its own pinocchio ``data``: one per observer, so that two

@@ -9,7 +9,7 @@ effect is added here and nowhere else.
 Sign conventions (torques at the joint, N*m, the paper's eq. 1):
     M(q) qdd + C(q,qd) qd + G(q) + tau_f = tau_d + tau_ext
 friction effects add to tau_f; ``rotor_inertia`` adds I*qdd (M's diagonal);
-``payload`` changes the last link's inertia; measurement effects describe how
+``payload`` changes the last link's inertia, ``link_inertial`` replaces one link's; measurement effects describe how
 the *measured* torque differs from tau_d:
     tau_meas(t) = scale * tau_d(t - delay) + offset.
 """
@@ -37,6 +37,8 @@ class ModelParts:
     plant_only: list = field(default_factory=list)    # per joint: [(plant-only effect, values)]
     rotor_inertia: np.ndarray | None = None
     payload: tuple[float, list[float]] | None = None
+    #: joint index -> the corrected inertial of its child link (mass, com, inertia about the COM or None)
+    link_inertials: dict = field(default_factory=dict)
     torque_offset: np.ndarray | None = None
     torque_scale: np.ndarray | None = None
     time_delay: np.ndarray | None = None
@@ -61,6 +63,7 @@ class RegressorContext:
     tau_model_rate: np.ndarray | None = None   # d(tau_model)/dt
     band: float = fr.DEFAULT_ZERO_VELOCITY_BAND
     payload_regressor: Callable[[], np.ndarray] | None = None  # (N, n, 10)
+    body_regressor: Callable[[int], np.ndarray] | None = None  # joint index -> (N, n, 10) of its body
 
 
 @dataclass(frozen=True)
@@ -543,6 +546,80 @@ register(Measurement(
         finding=lambda p, d, fmt: f"torque measurement lags the motion by {fmt(p['delay'] * 1e3, 'ms')}",
         parameters=lambda p, unc, fmt, pm: (f"delay = {fmt(p['delay'] * 1e3)} ± "
                                             f"{fmt(unc.get('delay', NAN) * 1e3)} ms"))))
+
+
+@dataclass(frozen=True)
+class LinkInertial(Effect):
+    """The corrected inertial of the child link of ``joint`` (it replaces the URDF's <inertial>).
+
+    ``mass`` [kg] and ``com`` [m, 3] (the COM in the link's frame) are the corrected totals;
+    ``inertia`` [kg*m^2, 6: ixx ixy ixz iyy iyz izz] is about the COM, axes parallel to the link
+    frame (URDF's convention, with URDF's ``rpy`` of <inertial> already applied); when omitted the
+    URDF's inertia about the COM is kept. The body must be physically consistent (mass > 0,
+    inertia positive definite, triangle inequalities): :mod:`.inertials`. Only this link's share of
+    a body that pinocchio merged from fixed-joint children is replaced (dynamics.RigidBodyModel).
+    """
+
+    def apply(self, parts: ModelParts, idx, values) -> None:
+        parts.link_inertials[idx[0]] = (values["mass"], list(values["com"]), values.get("inertia"))
+
+    def validate(self, parameters, where):
+        from .inertials import inertia_matrix, physical_problem
+        if not isinstance(parameters, Mapping):
+            raise ModelError(f"{where}: 'parameters' must be an object")
+        unknown = sorted(set(parameters) - {"mass", "com", "inertia"})
+        if unknown:
+            raise ModelError(f"{where}: unknown parameter(s) {unknown} for effect 'link_inertial' "
+                             "(expected mass, com, inertia)")
+        if "mass" not in parameters or "com" not in parameters:
+            raise ModelError(f"{where}: effect 'link_inertial' needs 'mass' [kg] and 'com' [m, 3]")
+        out = {"mass": self._value(parameters["mass"], "mass", where)}
+        for key, size in (("com", 3), ("inertia", 6)):
+            v = parameters.get(key)
+            if v is None and key == "inertia":
+                continue
+            if not isinstance(v, (list, tuple)) or len(v) != size:
+                raise ModelError(f"{where}: link_inertial '{key}' must be a list of {size} numbers")
+            out[key] = [self._value(x, key, where) for x in v]
+        I = inertia_matrix(out["inertia"]) if "inertia" in out else np.eye(3)
+        why = physical_problem(out["mass"], out["com"], I)
+        if why:
+            raise ModelError(f"{where}: link_inertial is not a physical rigid body: {why}")
+        return out
+
+    def regressor(self, ctx: RegressorContext, j: int, values):
+        """Columns d(tau)/d(pi) of the link's 10 inertial parameters (pinocchio's order), (N, n) each."""
+        Y = ctx.body_regressor(j)
+        return {k: Y[:, :, i] for i, k in enumerate(("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz",
+                                                     "Iyz", "Izz"))}
+
+
+def _link_finding(p, d, fmt):
+    dc = d.get("change_com", [NAN] * 3)
+    return (f"link mass/COM of {d.get('link', 'its child link')} off by {fmt(d.get('change_mass', NAN), 'kg')} "
+            f"({d.get('change_mass_percent', NAN):+.0f} %), COM shifted by "
+            f"({', '.join(fmt(x * 1e3) for x in dc)}) mm")
+
+
+def _link_parameters(p, unc, fmt, pm):
+    inertia = p.get("inertia")
+    return (f"{pm('mass')}, com = ({', '.join(fmt(x) for x in p['com'])}) m"
+            + (f", inertia about the COM = ({', '.join(fmt(x) for x in inertia)}) kg·m²" if inertia else ""))
+
+
+register(LinkInertial(
+    "link_inertial", ("mass", "com", "inertia"), {"mass": "kg", "com": "m", "inertia": KGM2},
+    "the child link's inertial: mass, com (link frame), inertia about the COM (link-frame axes)",
+    kind="inertia", default={},
+    diagnosis=Diagnosis(
+        "link_inertial", changes=("mass",), varies_with="q",
+        motions=(Motion(35, "hold several poses and move {j} and the joints beyond it independently (their "
+                            "relative angles varied under gravity), so that the candidate links' gravity and "
+                            "inertia torques differ", ("link_inertial",)),
+                 Motion(45, "hold poses with different gravity load and accelerate {j}: a link inertial changes "
+                            "the torques of every joint before the link, a gain or ripple only its own",
+                        ("position_ripple", "torque_scale", "payload"))),
+        finding=_link_finding, parameters=_link_parameters)))
 
 
 def get(name: str, where: str = "parameter file") -> Effect:

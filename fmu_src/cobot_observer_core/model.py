@@ -157,6 +157,8 @@ class ArmModel:
     #: per joint, the plant-only friction effects (``Effect.plant_only``, e.g. ``lugre_friction``):
     #: the plant simulates them, the observer does not compensate them (friction_torque excludes them)
     plant_only_friction: list[list[tuple[fx.Effect, dict]]] = field(default_factory=list)
+    #: joint index -> corrected inertial of its child link (mass, com, inertia six or None): ``link_inertial``
+    link_inertials: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -258,7 +260,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
     friction, plant_only, rotor, payload = parts.friction, parts.plant_only, parts.rotor_inertia, parts.payload
     offset, scale, delay = parts.torque_offset, parts.torque_scale, parts.time_delay
 
-    dyn = RigidBodyModel(urdf_path, rotor_inertia=rotor, payload=payload)
+    dyn = RigidBodyModel(urdf_path, rotor_inertia=rotor, payload=payload, link_inertials=parts.link_inertials)
     obs = params.observer
     th = np.array(per_joint(obs["thresholds"], names, "thresholds"))
     ct = (0.5 * th if obs["contact_thresholds"] is None
@@ -283,7 +285,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         velocity_limit=np.array([u.velocity if u else np.inf for u in lim]),
         effort_limit=np.array([u.effort if u else np.inf for u in lim]),
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
-        settings=settings, sources=sources, plant_only_friction=plant_only)
+        settings=settings, sources=sources, plant_only_friction=plant_only, link_inertials=parts.link_inertials)
     settings.standstill_margin = (arm.static_friction_level() if obs["standstill_margin"] == "auto"
                                   else np.array(per_joint(obs["standstill_margin"], names,
                                                           "standstill_margin")))

@@ -189,6 +189,11 @@ class Plant:
                            integrator=integrator, stick_slip=stick)
         if model.payload is not None:
             self.arm.add_point_mass(model.payload[0], model.payload[1])
+        for j, (mass, com, inertia) in sorted(model.link_inertials.items()):   # effect link_inertial
+            from .inertials import inertia_matrix, urdf_link_inertial
+            old = urdf_link_inertial(model.urdf_path, model.joint_names[j])
+            self.arm.set_link_inertial(old.link, mass, com,
+                                       old.inertia if inertia is None else inertia_matrix(inertia))
         # the controller's model: same URDF and rotor inertia, no friction
         from .dynamics import RigidBodyModel
         self.ctrl_model = RigidBodyModel(model.urdf_path,

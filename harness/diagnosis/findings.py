@@ -150,7 +150,9 @@ def _derived(cand, p: dict, cov) -> dict:
     spec = fx.EFFECTS[cand.effect]
     for key in spec.diagnosis.changes:
         if key in p:
-            out[f"change_{key}"] = p[key] - float(old.get(key, spec.default[key]))
+            out[f"change_{key}"] = p[key] - float(old[key] if key in old else spec.default[key])
+    if hasattr(cand, "derived"):                 # e.g. a link inertial: its link, COM shift
+        out.update(cand.derived(p))
     if spec.diagnosis.amplitudes and cov is not None:
         keys, C, _ = cov
         idx = {k: i for i, k in enumerate(keys)}

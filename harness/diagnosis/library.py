@@ -376,12 +376,23 @@ def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: floa
     for j in range(ctx.n):
         for eff in chosen:
             spec = fx.EFFECTS.get(eff)
-            if (spec is not None and spec.diagnosis is not None and spec.diagnosis.per_joint
-                    and (moving[j] or spec.kind == "measurement")):
+            if spec is None or spec.diagnosis is None or not spec.diagnosis.per_joint:
+                continue
+            group = GROUPS[spec.diagnosis.group]
+            if group is LinkInertial:    # a link's gravity loads the joints before it, moving or not
+                cand = group(eff, j, ctx)
+                if cand.valid and any(moving[cand.own]):
+                    out.append(cand)
+            elif moving[j] or spec.kind == "measurement":
                 lin = [p for p in spec.params if p not in spec.nonlinear]
-                out.append(GROUPS[spec.diagnosis.group](eff, j, ctx, lin, list(spec.nonlinear)))
+                out.append(group(eff, j, ctx, lin, list(spec.nonlinear)))
     for eff in VOCABULARY:                                     # one candidate for the whole arm
         group = GROUPS[fx.EFFECTS[eff].diagnosis.group]
         if eff in chosen and not fx.EFFECTS[eff].diagnosis.per_joint and group.applies(ctx):
             out.append(group(eff, None, ctx))
     return out
+
+
+from .inertial import LinkInertial  # noqa: E402  (it builds on Candidate and Context above)
+
+GROUPS["link_inertial"] = LinkInertial

@@ -86,6 +86,8 @@ def magnitudes(cand: Candidate, p: dict, unc: dict) -> list[tuple[str, float, fl
     delay the delay. Shape parameters (Stribeck velocity, centre of mass) are not tested.
     """
     spec = fx.EFFECTS[cand.effect]
+    if hasattr(cand, "magnitudes"):             # the candidate knows its own null (link_inertial)
+        return cand.magnitudes(p, unc)
     if cand.lin_names:
         lin0 = np.zeros(len(cand.lin_names))
         nl_now = _nl_of(cand, p)
@@ -229,6 +231,8 @@ def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur
             return float(np.sum(x * x))
         if isinstance(cand, Payload):
             best = _refine_payload(cand, r, w[J], rows, J)
+        elif hasattr(cand, "refine"):             # its own (physical, regularised) fit: link_inertial
+            best = cand.refine(r, w[J], rows, J)
         else:
             best = _grid_refine(cand, cost_fixed)
         return solve(accepted + [Term(cand, np.atleast_1d(best))], e, w, rows, J)
@@ -339,7 +343,8 @@ class Selector:
         (Payload and delay have only nonlinear parameters: once accepted they are a
         fixed torque and couple nothing; the final model refines them again.)
         """
-        if cand.joint is None or any(t.cand.joint is None and t.cand.lin_names for t in terms):
+        if (cand.joint is None or getattr(cand, "fits_all_joints", False)
+                or any(t.cand.joint is None and t.cand.lin_names for t in terms)):
             return np.arange(self.ctx.n)
         return np.array([cand.joint])
 
@@ -456,7 +461,7 @@ class Selector:
                 drop = {best.cand.key}
             model.append(best.term)
             remaining = [c for c in remaining if c.key not in drop]
-            touched = set(range(n)) if best.cand.joint is None else {best.cand.joint}
+            touched = set(best.cand.joints.tolist())     # every joint whose prediction it changed
             cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & touched)}
             pred = best.fit.pred
             w = self.weights(pred)
@@ -477,7 +482,7 @@ class Selector:
         for t in ok:
             if t is best:
                 continue
-            if best.cand.joint is not None and t.cand.joint is not None and t.cand.joint != best.cand.joint:
+            if not set(best.cand.joints.tolist()) & set(t.cand.joints.tolist()):   # act on other joints
                 continue
             c = abs(weighted_corr(best.contrib[te], t.contrib[te]))
             if c < self.opt.ambiguity_corr:
@@ -535,13 +540,19 @@ class Selector:
                           "rmse_after": {names[j]: t.rmse_after[j] for j in own}})
         own = best.cand.joints
         return {"effects": [i["effect"] for i in items], "joint": best.cand.joint_name,
-                "text": "ambiguous: " + " or ".join(
-                    f"{i['effect']}" + (f" on {i['joint']}" if i["joint"] else "") for i in items),
+                "text": "ambiguous: " + " or ".join(_what(t.cand) for t in [best] + alts),
                 "candidates": items,
                 "rmse_before": {names[j]: best.rmse_before[j] for j in own},
                 "correlation": [getattr(a, "corr", None) for a in alts],
                 "p_best_better": [getattr(a, "p_vs_best", None) for a in alts],
                 "separating_motion": separating_motion(best.cand, [a.cand for a in alts])}
+
+
+def _what(cand: Candidate) -> str:
+    """'position_ripple on elbow_joint', 'forearm_link (elbow_joint)' for a link inertial."""
+    if hasattr(cand, "label"):
+        return cand.label()
+    return cand.effect + (f" on {cand.joint_name}" if cand.joint_name else "")
 
 
 # ---------------------------------------------------------------------------

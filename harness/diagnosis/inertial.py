@@ -1,0 +1,182 @@
+"""The ``link_inertial`` candidate: one link's 10 inertial parameters, fitted physically.
+
+The torque of every joint is linear in each body's 10 inertial parameters pi (pinocchio's
+joint-torque regressor, Y(q, qd, qdd) pi; Atkeson, An & Hollerbach 1986):
+
+    delta_tau = Y_k (pi_k(theta) - pi_k,0)
+
+for link k, pi_k,0 its nominal (URDF or parameter-file) inertial. On a given motion only some
+combinations of pi_k act on the torques (base parameters; e.g. nothing of the first link but its
+inertia about the first axis). The fit is therefore
+
+* **physical by construction**: pi_k(theta) in the log-Cholesky parametrisation of the pseudo-inertia
+  (Rucker & Wensing 2022, :mod:`cobot_observer_core.inertials`): mass > 0, inertia positive definite,
+  triangle inequalities, for every theta;
+* **regularised toward the nominal link** where the data say nothing: a Gaussian prior on the change,
+  sigma = :data:`PRIOR` x (m0, m0 L, m0 L^2) for mass, first moment and inertia (m0 the nominal mass,
+  L the link's size), added to the noise-weighted least squares (a MAP estimate, cf. Gaz et al. 2019's
+  penalties toward CAD values), so unidentifiable combinations stay at the URDF's values;
+* **inside a sane box**: the COM within L of the nominal COM on each axis (a penalty beyond it).
+
+Rule (e) of the selection tests the *base parameters* of the change: the identifiable directions of the
+link's regressor on the fit rows (SVD of the scaled, weighted regressor), with their HAC standard errors.
+"""
+from __future__ import annotations
+
+import numpy as np
+from cobot_observer_core import inertials as li
+from scipy.optimize import least_squares
+
+from .library import Candidate, Context
+
+#: prior standard deviation of a link's inertial change, as a fraction of its physical scale
+PRIOR = 0.5
+#: singular values below this fraction of the largest are not identifiable (scaled regressor)
+IDENTIFIABLE = 1e-3
+
+
+def body_Y(ctx: Context) -> np.ndarray:
+    """Parallel-filtered body regressor rows (N, n, n, 10) as measured: [row, joint torque, body, param]."""
+    if getattr(ctx, "_body_Y", None) is None:
+        dyn, n = ctx.model.dynamics, ctx.n
+        full = {id(s): np.array([dyn.body_regressor(q, qd, qdd) for q, qd, qdd in zip(s.q, s.qd, s.qdd)])
+                for s in ctx.ds.segments}
+        ctx._body_Y = np.stack([ctx.phys(lambda s, k=k: full[id(s)][:, k].reshape(len(s.q), -1), k)
+                                for k in range(n)], axis=1).reshape(ctx.ds.N, n, n, 10)
+    return ctx._body_Y
+
+
+class LinkInertial(Candidate):
+    """link_inertial on joint j: the inertial of j's child link (10 log-Cholesky parameters)."""
+
+    def __post_init__(self):
+        ctx, j = self.ctx, self.joint
+        self.nl_names = [f"theta{i}" for i in range(10)]
+        self.nl_bounds = [(-60.0, 60.0)] * 10
+        urdf = li.urdf_link_inertial(ctx.model.urdf_path, ctx.names[j])
+        self.link = urdf.link
+        given = ctx.model.link_inertials.get(j)
+        if given is None:
+            self.m0, self.c0, self.I0 = urdf.mass, urdf.com, urdf.inertia
+        else:
+            self.m0, self.c0 = float(given[0]), np.asarray(given[1], float)
+            self.I0 = urdf.inertia if given[2] is None else li.inertia_matrix(given[2])
+        pm = ctx.model.dynamics.model
+        self.own = np.array([i - 1 for i in pm.supports[j + 1] if i > 0])    # joints this body loads
+        child = [np.linalg.norm(pm.jointPlacements[c].translation) for c in range(1, pm.njoints)
+                 if pm.parents[c] == j + 1]
+        self.L = max([np.linalg.norm(self.c0), 0.05] + child)
+        ms = max(self.m0, 0.1)
+        self.scale = PRIOR * np.array([ms, *[ms * self.L] * 3, *[ms * self.L ** 2] * 6])
+        self.valid = self.m0 > 0 and li.physical_problem(self.m0, self.c0, self.I0) is None
+        self.pi0 = li.dynamic_params(self.m0, self.c0, self.I0) if self.valid else np.zeros(10)
+        self.theta0 = li.theta_of(self.m0, self.c0, self.I0) if self.valid else np.zeros(10)
+
+    # -- what the selection sees -------------------------------------------------------------
+    @property
+    def joints(self) -> np.ndarray:
+        return self.own
+
+    fits_all_joints = True          # Selector.joints_for: it changes several joints' torques at once
+
+    def label(self) -> str:
+        return f"{self.link} ({self.joint_name})"
+
+    def Y(self) -> np.ndarray:
+        return body_Y(self.ctx)[:, :, self.joint, :]
+
+    def pi(self, theta) -> np.ndarray:
+        return li.dynamic_params(*li.inertial_of_theta(np.asarray(theta, float)))
+
+    def design(self, nl):
+        key = tuple(np.round(nl, 12))
+        if key not in self._cache:
+            if len(self._cache) > 64:
+                self._cache.clear()
+            self._cache[key] = self.Y() @ (self.pi(nl) - self.pi0)
+        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+
+    def existing(self):
+        return {"mass": self.m0, "com": self.c0.tolist(), "inertia": li.inertia_six(self.I0)}
+
+    def parameters(self, lin, nl):
+        m, c, I = li.inertial_of_theta(np.asarray(nl, float))
+        return {"mass": m, "com": c.tolist(), "inertia": li.inertia_six(I)}
+
+    def physical(self, p):
+        return li.physical_problem(p["mass"], p["com"], li.inertia_matrix(p["inertia"])) is None
+
+    def derived(self, p: dict) -> dict:
+        dc = (np.asarray(p["com"]) - self.c0).tolist()
+        return {"link": self.link, "nominal_mass": self.m0, "change_com": dc,
+                "change_mass_percent": 100.0 * (p["mass"] - self.m0) / self.m0}
+
+    def variable(self):
+        G = self.ctx.G[:, self.own]
+        k = int(self.own[np.argmax(np.std(G, axis=0))])
+        return f"nominal gravity torque G[{self.ctx.names[k]}] [N·m]", self.ctx.G[:, k]
+
+    # -- the fit -----------------------------------------------------------------------------
+    def refine(self, r: np.ndarray, w: np.ndarray, rows, J) -> np.ndarray:
+        """MAP estimate of theta for the residual r (fit rows, joints J) with weights w (J,)."""
+        Y = self.Y()[rows][:, J, :] * w[None, :, None]
+        A = np.einsum("tjp,tjq->pq", Y, Y)
+        b = np.einsum("tjp,tj->p", Y, r * w[None, :])
+        A += np.diag(1.0 / self.scale ** 2)                 # the prior toward the nominal link
+        R = np.linalg.cholesky(A).T                         # A = R^T R
+        z = np.linalg.solve(R.T, b)                         # cost = |R d - z|^2 + const
+        box = self.L
+
+        def resid(theta):
+            m, c, _ = li.inertial_of_theta(theta)
+            d = self.pi(theta) - self.pi0
+            out = np.abs(c - self.c0) - box
+            return np.concatenate([R @ d - z, 10.0 * np.sqrt(np.trace(A) / 10) * np.maximum(out, 0) / box])
+        starts = [self.theta0]
+        d_lin = np.linalg.solve(A, b)                       # the unconstrained MAP change, if physical
+        m, c, I = li.from_dynamic_params(self.pi0 + d_lin) if self.pi0[0] + d_lin[0] > 0 else (0, 0, 0)
+        if m > 0 and li.physical_problem(m, c, I) is None:
+            starts.append(li.theta_of(m, c, I))
+        if "last" in self._cache:
+            starts.append(self._cache["last"])
+        t0, L = self.theta0, self.L                          # a box no sane link leaves (log scale for
+        lo = np.concatenate([t0[:4] - [2.3, 5, 5, 5], [-2 * L] * 3, self.c0 - 2 * L])   # mass, V's diagonal)
+        hi = np.concatenate([t0[:4] + [2.3, 5, 5, 5], [2 * L] * 3, self.c0 + 2 * L])
+        best, cost = self.theta0, np.inf
+        for x0 in starts:
+            x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+            res = least_squares(resid, x0, bounds=(lo, hi), method="trf", max_nfev=300, x_scale="jac")
+            if res.cost < cost:
+                best, cost = res.x, res.cost
+        self._cache["last"] = best
+        return best
+
+    def magnitudes(self, p: dict, unc: dict) -> list[tuple[str, float, float]]:
+        """Rule (e): the best-resolved base parameter of the change (identifiable direction, std)."""
+        cov = unc.get("_cov")
+        if cov is None:
+            return [("base parameter", 0.0, float("nan"))]
+        keys, C, v0 = cov
+        rows = self.ctx.ds.fit_rows
+        Y = (self.Y()[rows][:, self.own, :] * self.scale).reshape(-1, 10)
+        _, s, Vt = np.linalg.svd(Y, full_matrices=False)
+        U = Vt[s > IDENTIFIABLE * s[0]]                     # identifiable directions (scaled space)
+        d = (li.dynamic_params(*self._unpack(v0)) - self.pi0) / self.scale
+        G = np.zeros((10, len(v0)))                          # d(pi)/d(parameter entry)
+        for i in range(len(v0)):
+            h = 1e-7 * max(abs(v0[i]), 1e-3)
+            x = v0.copy()
+            x[i] += h
+            G[:, i] = (li.dynamic_params(*self._unpack(x)) - li.dynamic_params(*self._unpack(v0))) / h
+        G /= self.scale[:, None]
+        out = []
+        for k, u in enumerate(U):
+            g = u @ G
+            out.append((f"base parameter {k + 1} of {self.link}", float(abs(u @ d)),
+                        float(np.sqrt(max(g @ C @ g, 0.0)))))
+        out = [m for m in out if m[2] > 0]                  # a zero std: a direction the fit did not move
+        return [max(out, key=lambda m: m[1] / m[2])] if out else [("base parameter", 0.0, float("nan"))]
+
+    @staticmethod
+    def _unpack(v: np.ndarray):
+        return float(v[0]), v[1:4], li.inertia_matrix(v[4:10])
