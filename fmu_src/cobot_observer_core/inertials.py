@@ -138,3 +138,35 @@ def inertial_of_theta(theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]
     m = float(np.exp(2 * a))
     Sc = m * V @ V.T
     return m, np.asarray(theta[7:10], dtype=float).copy(), np.trace(Sc) * np.eye(3) - Sc
+
+
+def _U(theta: np.ndarray) -> np.ndarray:
+    a, d1, d2, d3, s12, s23, s13, c1, c2, c3 = theta
+    return np.exp(a) * np.array([[np.exp(d1), s12, s13, c1], [0.0, np.exp(d2), s23, c2],
+                                 [0.0, 0.0, np.exp(d3), c3], [0.0, 0.0, 0.0, 1.0]])
+
+
+#: the entry of U each log-Cholesky parameter (after alpha) sits in, and whether it is exponentiated
+_ENTRY = ((0, 0, True), (1, 1, True), (2, 2, True), (0, 1, False), (1, 2, False), (0, 2, False),
+          (0, 3, False), (1, 3, False), (2, 3, False))
+
+
+def _pi_of_J(J: np.ndarray) -> np.ndarray:
+    S = J[:3, :3]                                   # second moment about the origin
+    Io = np.trace(S) * np.eye(3) - S
+    return np.array([J[3, 3], J[0, 3], J[1, 3], J[2, 3], Io[0, 0], Io[0, 1], Io[1, 1], Io[0, 2], Io[1, 2], Io[2, 2]])
+
+
+def pi_and_jacobian(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """pinocchio's 10 parameters of log-Cholesky theta and d(pi)/d(theta) (10, 10), analytically:
+    J = U U^T, dJ = dU U^T + U dU^T with dU one entry of U (all of U for alpha, times 2 in J)."""
+    U = _U(np.asarray(theta, float))
+    J = U @ U.T
+    D = np.empty((10, 10))
+    D[:, 0] = _pi_of_J(2.0 * J)
+    for i, (r, c, ex) in enumerate(_ENTRY, start=1):
+        dU = np.zeros((4, 4))
+        dU[r, c] = U[r, c] if ex else U[3, 3]       # U[3, 3] = e^alpha
+        dJ = dU @ U.T
+        D[:, i] = _pi_of_J(dJ + dJ.T)
+    return _pi_of_J(J), D

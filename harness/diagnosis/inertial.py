@@ -117,35 +117,50 @@ class LinkInertial(Candidate):
         return f"nominal gravity torque G[{self.ctx.names[k]}] [N·m]", self.ctx.G[:, k]
 
     # -- the fit -----------------------------------------------------------------------------
-    def refine(self, r: np.ndarray, w: np.ndarray, rows, J) -> np.ndarray:
-        """MAP estimate of theta for the residual r (fit rows, joints J) with weights w (J,)."""
-        Y = self.Y()[rows][:, J, :] * w[None, :, None]
-        A = np.einsum("tjp,tjq->pq", Y, Y)
-        b = np.einsum("tjp,tj->p", Y, r * w[None, :])
+    def refine(self, r: np.ndarray, w: np.ndarray, rows, J, project=None) -> np.ndarray:
+        """MAP estimate of theta for the residual r (fit rows, joints J) with weights w (J,).
+
+        ``project``: P_perp of the linear terms fitted with it (selection._projector), applied to
+        the weighted stacked rows, so that those terms are refitted with every theta."""
+        Y = (self.Y()[rows][:, J, :] * w[None, :, None]).reshape(-1, 10)
+        y = (r * w[None, :]).reshape(-1)
+        if project is not None:
+            Y, y = project(Y), project(y)
+        A = Y.T @ Y
+        b = Y.T @ y
         A += np.diag(1.0 / self.scale ** 2)                 # the prior toward the nominal link
         R = np.linalg.cholesky(A).T                         # A = R^T R
         z = np.linalg.solve(R.T, b)                         # cost = |R d - z|^2 + const
         box = self.L
 
+        kbox = 10.0 * np.sqrt(np.trace(A) / 10) / box
+
         def resid(theta):
-            m, c, _ = li.inertial_of_theta(theta)
-            d = self.pi(theta) - self.pi0
+            c = theta[7:10]
             out = np.abs(c - self.c0) - box
-            return np.concatenate([R @ d - z, 10.0 * np.sqrt(np.trace(A) / 10) * np.maximum(out, 0) / box])
-        starts = [self.theta0]
-        d_lin = np.linalg.solve(A, b)                       # the unconstrained MAP change, if physical
+            return np.concatenate([R @ (li.pi_and_jacobian(theta)[0] - self.pi0) - z, kbox * np.maximum(out, 0)])
+
+        def jac(theta):
+            Jb = np.zeros((3, 10))
+            out = np.abs(theta[7:10] - self.c0) - box
+            Jb[:, 7:10] = np.diag(kbox * (out > 0) * np.sign(theta[7:10] - self.c0))
+            return np.vstack([R @ li.pi_and_jacobian(theta)[1], Jb])
+        starts = [self._cache["last"]] if "last" in self._cache else [self.theta0]   # warm start
+        d_lin = np.linalg.solve(A, b)                       # the unconstrained MAP change
         m, c, I = li.from_dynamic_params(self.pi0 + d_lin) if self.pi0[0] + d_lin[0] > 0 else (0, 0, 0)
         if m > 0 and li.physical_problem(m, c, I) is None:
-            starts.append(li.theta_of(m, c, I))
-        if "last" in self._cache:
-            starts.append(self._cache["last"])
+            theta = li.theta_of(m, c, I)
+            if np.all(np.abs(c - self.c0) <= box):          # physical and in the box: it is the optimum
+                self._cache["last"] = theta
+                return theta
+            starts.append(theta)
         t0, L = self.theta0, self.L                          # a box no sane link leaves (log scale for
         lo = np.concatenate([t0[:4] - [2.3, 5, 5, 5], [-2 * L] * 3, self.c0 - 2 * L])   # mass, V's diagonal)
         hi = np.concatenate([t0[:4] + [2.3, 5, 5, 5], [2 * L] * 3, self.c0 + 2 * L])
         best, cost = self.theta0, np.inf
         for x0 in starts:
             x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
-            res = least_squares(resid, x0, bounds=(lo, hi), method="trf", max_nfev=300, x_scale="jac")
+            res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=60, x_scale="jac")
             if res.cost < cost:
                 best, cost = res.x, res.cost
         self._cache["last"] = best

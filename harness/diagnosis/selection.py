@@ -232,7 +232,7 @@ def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur
         if isinstance(cand, Payload):
             best = _refine_payload(cand, r, w[J], rows, J)
         elif hasattr(cand, "refine"):             # its own (physical, regularised) fit: link_inertial
-            best = cand.refine(r, w[J], rows, J)
+            best = cand.refine(r, w[J], rows, J, _projector(accepted, w, rows, J))
         else:
             best = _grid_refine(cand, cost_fixed)
         return solve(accepted + [Term(cand, np.atleast_1d(best))], e, w, rows, J)
@@ -240,6 +240,25 @@ def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur
     def cost(x: float) -> float:
         return weighted_sse(solve(accepted + [Term(cand, np.array([x]))], e, w, rows, J), e, w, rows)
     return solve(accepted + [Term(cand, np.array([_grid_refine(cand, cost)]))], e, w, rows, J)
+
+
+def _projector(terms: list[Term], w, rows, J):
+    """P_perp of the weighted, stacked linear columns of ``terms`` (fit rows, joints J), or None.
+
+    Variable projection (Golub & Pereyra 1973): a nonlinear term fitted on P_perp(residual) with
+    P_perp(its columns) is fitted as if the linear terms were refitted with it at every step.
+    """
+    cols = []
+    for t in terms:
+        _, C = t.cand.design(t.nl)
+        if C.shape[2]:
+            cols.append((C[rows][:, J, :] * w[J][None, :, None]).reshape(-1, C.shape[2]))
+    if not cols:
+        return None
+    X = np.concatenate(cols, axis=1)
+    X = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)
+    G = np.linalg.pinv(X.T @ X, rcond=1e-10, hermitian=True)     # normal equations: p is small
+    return lambda M: M - X @ (G @ (X.T @ M))
 
 
 def _grid_refine(cand: Candidate, cost) -> float:
@@ -354,11 +373,22 @@ class Selector:
         return float(np.sqrt(np.mean(r * r))) if len(r) else float("nan")
 
     def trial(self, cand: Candidate, model: list[Term], pred_cur: np.ndarray, w: np.ndarray) -> Trial:
-        J = self.joints_for(cand, model)
+        # link inertials already in the model that load this candidate's joints are refitted with it
+        # (their torque is no longer fixed once an effect on a joint they load enters; see repolish)
+        links = [t for t in model if hasattr(t.cand, "refine") and t.cand is not cand
+                 and set(t.cand.joints.tolist()) & set(cand.joints.tolist())]
+        J = np.arange(self.ctx.n) if links else self.joints_for(cand, model)
         terms = [t for t in model if t.cand.joint is None or t.cand.joint in J]
         if len(J) < self.ctx.n:                 # fixed arm-wide torques enter as a known base
             terms = [t for t in terms if t.cand.joint is not None or not t.cand.lin_names]
         fit = fit_candidate(cand, terms, self.e, w, self.fit_rows, J, pred_cur)
+        if links:
+            order = list(fit.terms)             # the model's terms, then the candidate's
+            for t in links:
+                k = order.index(t)
+                others = order[:k] + order[k + 1:]
+                order[k] = Term(t.cand, fit_candidate(t.cand, others, self.e, w, self.fit_rows, J).terms[-1].nl)
+            fit = solve(order, self.e, w, self.fit_rows, J)
         new = pred_cur.copy()
         new[:, J] = fit.pred[:, J]
         te = self.test_rows
@@ -465,11 +495,24 @@ class Selector:
             cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & touched)}
             pred = best.fit.pred
             w = self.weights(pred)
+            self.repolish(model, w)
             pred = self.refit(model, w).pred
             if not remaining:
                 break
         sel.weights = w
         return sel
+
+    def repolish(self, model: list[Term], w: np.ndarray) -> None:
+        """Refit the terms with their own nonlinear fit (link inertials) with everything accepted since.
+
+        Such a term is a fixed torque once accepted; what it absorbed before a later effect (the friction
+        of a joint it loads) existed would stay in it. In place: ``sel.accepted`` holds the same terms.
+        """
+        J = np.arange(self.ctx.n)
+        for t in model:
+            if hasattr(t.cand, "refine"):
+                others = [o for o in model if o is not t]
+                t.nl = fit_candidate(t.cand, others, self.e, w, self.fit_rows, J).terms[-1].nl
 
     def indistinguishable(self, best: Trial, ok: list[Trial]) -> tuple[Trial, list[Trial]]:
         """Candidates the held-out data cannot tell from the best one (see module doc).
