@@ -20,6 +20,7 @@ EVERY_EFFECT = [
         f"{k}{s}": v for s in ("_pos", "_neg") for k, v in zip("abcdefgh", [1, .5, .3, 10, .1, .2, .1, .05])}},
     {"effect": "rotor_inertia", "joint": "elbow_joint", "parameters": {"inertia": 0.2}},
     {"effect": "payload", "joint": None, "parameters": {"mass": 2.0, "com": [0, 0, 0.05]}},
+    {"effect": "link_inertial", "joint": "elbow_joint", "parameters": {"mass": 4.3, "com": [0.0, 0.01, 0.3]}},
     {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
     {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
     {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}},

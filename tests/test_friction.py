@@ -65,6 +65,8 @@ def test_every_effect_validates_its_defaults(name):
     vals = dict(spec.default)
     if name == "payload":
         vals = {"mass": 1.0, "com": [0, 0, 0.05]}
+    if name == "link_inertial":          # no neutral value: it replaces a link's inertial
+        vals = {"mass": 1.0, "com": [0, 0, 0.05], "inertia": [0.01, 0, 0, 0.01, 0, 0.01]}
     assert spec.validate(vals, "test")
 
 

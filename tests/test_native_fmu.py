@@ -75,9 +75,21 @@ def _payload_urdf_params(tmp_path):
     return u, p
 
 
+def _link_inertial_params(tmp_path):
+    """The 6R arm with a corrected forearm inertial (effect link_inertial) next to its payload."""
+    urdf, params = model_files("cobot6r")
+    d = load_params(params).to_dict()
+    d["effects"].append({"effect": "link_inertial", "joint": "j3", "parameters": {
+        "mass": 3.3, "com": [-0.28, 0.0, 0.045], "inertia": [0.0046, 0.0, 0.0015, 0.0906, 0.0, 0.0903]}})
+    p = tmp_path / "link_inertial.json"
+    p.write_text(json.dumps(d))
+    return urdf, p
+
+
 def _models(tmp_path):
     out = [("cobot6r", *model_files("cobot6r")), ("iiwa14", *model_files("iiwa14")),
-           ("tilted_payload", *_payload_urdf_params(tmp_path))]
+           ("tilted_payload", *_payload_urdf_params(tmp_path)),
+           ("link_inertial", *_link_inertial_params(tmp_path))]
     ur = Path(__file__).resolve().parents[2] / "shared" / "data" / "ur10e" / "ur10e.urdf"
     if ur.is_file():
         out.append(("ur10e", ur, None))
