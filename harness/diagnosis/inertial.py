@@ -16,7 +16,9 @@ inertia about the first axis). The fit is therefore
   sigma = :data:`PRIOR` x (m0, m0 L, m0 L^2) for mass, first moment and inertia (m0 the nominal mass,
   L the link's size), added to the noise-weighted least squares (a MAP estimate, cf. Gaz et al. 2019's
   penalties toward CAD values), so unidentifiable combinations stay at the URDF's values;
-* **inside a sane box**: the COM within L of the nominal COM on each axis (a penalty beyond it).
+* **inside a sane box around the link**: the bounding box of the link's own origin, its child joints'
+  origins and its nominal COM, grown by :data:`BOX_MARGIN` x L + 2 cm on each side (a stiff penalty
+  beyond it: a COM outside the link's extent is not what a CAD error looks like).
 
 Rule (e) of the selection tests the *base parameters* of the change: the identifiable directions of the
 link's regressor on the fit rows (SVD of the scaled, weighted regressor), with their HAC standard errors.
@@ -31,6 +33,8 @@ from .library import Candidate, Context
 
 #: prior standard deviation of a link's inertial change, as a fraction of its physical scale
 PRIOR = 0.5
+#: the COM box's margin around the link's extent, as a fraction of the link's size L (plus 2 cm)
+BOX_MARGIN = 0.1
 #: singular values below this fraction of the largest are not identifiable (scaled regressor)
 IDENTIFIABLE = 1e-3
 
@@ -63,9 +67,12 @@ class LinkInertial(Candidate):
             self.I0 = urdf.inertia if given[2] is None else li.inertia_matrix(given[2])
         pm = ctx.model.dynamics.model
         self.own = np.array([i - 1 for i in pm.supports[j + 1] if i > 0])    # joints this body loads
-        child = [np.linalg.norm(pm.jointPlacements[c].translation) for c in range(1, pm.njoints)
+        child = [np.asarray(pm.jointPlacements[c].translation) for c in range(1, pm.njoints)
                  if pm.parents[c] == j + 1]
-        self.L = max([np.linalg.norm(self.c0), 0.05] + child)
+        self.L = max([np.linalg.norm(self.c0), 0.05] + [np.linalg.norm(p) for p in child])
+        pts = np.array([np.zeros(3), self.c0] + child)
+        margin = BOX_MARGIN * self.L + 0.02
+        self.box = (pts.min(axis=0) - margin, pts.max(axis=0) + margin)
         ms = max(self.m0, 0.1)
         self.scale = PRIOR * np.array([ms, *[ms * self.L] * 3, *[ms * self.L ** 2] * 6])
         self.valid = self.m0 > 0 and li.physical_problem(self.m0, self.c0, self.I0) is None
@@ -131,26 +138,28 @@ class LinkInertial(Candidate):
         A += np.diag(1.0 / self.scale ** 2)                 # the prior toward the nominal link
         R = np.linalg.cholesky(A).T                         # A = R^T R
         z = np.linalg.solve(R.T, b)                         # cost = |R d - z|^2 + const
+        lo_c, hi_c = self.box
         box = self.L
 
         kbox = 10.0 * np.sqrt(np.trace(A) / 10) / box
 
         def resid(theta):
             c = theta[7:10]
-            out = np.abs(c - self.c0) - box
+            out = np.maximum(lo_c - c, c - hi_c)
             return np.concatenate([R @ (li.pi_and_jacobian(theta)[0] - self.pi0) - z, kbox * np.maximum(out, 0)])
 
         def jac(theta):
             Jb = np.zeros((3, 10))
-            out = np.abs(theta[7:10] - self.c0) - box
-            Jb[:, 7:10] = np.diag(kbox * (out > 0) * np.sign(theta[7:10] - self.c0))
+            c = theta[7:10]
+            out = np.maximum(lo_c - c, c - hi_c)
+            Jb[:, 7:10] = np.diag(kbox * (out > 0) * np.where(c > hi_c, 1.0, -1.0))
             return np.vstack([R @ li.pi_and_jacobian(theta)[1], Jb])
         starts = [self._cache["last"]] if "last" in self._cache else [self.theta0]   # warm start
         d_lin = np.linalg.solve(A, b)                       # the unconstrained MAP change
         m, c, I = li.from_dynamic_params(self.pi0 + d_lin) if self.pi0[0] + d_lin[0] > 0 else (0, 0, 0)
         if m > 0 and li.physical_problem(m, c, I) is None:
             theta = li.theta_of(m, c, I)
-            if np.all(np.abs(c - self.c0) <= box):          # physical and in the box: it is the optimum
+            if np.all((c >= lo_c) & (c <= hi_c)):          # physical and in the box: it is the optimum
                 self._cache["last"] = theta
                 return theta
             starts.append(theta)
