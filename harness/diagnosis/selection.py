@@ -242,6 +242,13 @@ def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur
     return solve(accepted + [Term(cand, np.array([_grid_refine(cand, cost)]))], e, w, rows, J)
 
 
+def refit_nl(cand: Candidate, others: list[Term], e, w, rows, J) -> np.ndarray:
+    """A self-fitting candidate's (link_inertial) nonlinear parameters with ``others`` in the model:
+    its fit on the residual of the others, their linear terms projected out (one solve)."""
+    pred = solve(others, e, w, rows, J).pred if others else np.zeros_like(e)
+    return cand.refine((e - pred)[rows][:, J], w[J], rows, J, _projector(others, w, rows, J))
+
+
 def _projector(terms: list[Term], w, rows, J):
     """P_perp of the weighted, stacked linear columns of ``terms`` (fit rows, joints J), or None.
 
@@ -386,8 +393,7 @@ class Selector:
             order = list(fit.terms)             # the model's terms, then the candidate's
             for t in links:
                 k = order.index(t)
-                others = order[:k] + order[k + 1:]
-                order[k] = Term(t.cand, fit_candidate(t.cand, others, self.e, w, self.fit_rows, J).terms[-1].nl)
+                order[k] = Term(t.cand, refit_nl(t.cand, order[:k] + order[k + 1:], self.e, w, self.fit_rows, J))
             fit = solve(order, self.e, w, self.fit_rows, J)
         new = pred_cur.copy()
         new[:, J] = fit.pred[:, J]
@@ -511,8 +517,7 @@ class Selector:
         J = np.arange(self.ctx.n)
         for t in model:
             if hasattr(t.cand, "refine"):
-                others = [o for o in model if o is not t]
-                t.nl = fit_candidate(t.cand, others, self.e, w, self.fit_rows, J).terms[-1].nl
+                t.nl = refit_nl(t.cand, [o for o in model if o is not t], self.e, w, self.fit_rows, J)
 
     def indistinguishable(self, best: Trial, ok: list[Trial]) -> tuple[Trial, list[Trial]]:
         """Candidates the held-out data cannot tell from the best one (see module doc).
