@@ -176,3 +176,45 @@ def test_concealed_link_inertial_is_named_on_the_right_link(forearm):
     for f in r["findings"][1:]:
         assert f["torque_explained"] < 0.1 * first["torque_explained"], f["explanation"]
     assert r["check_params_file"]["max_abs_difference"] < 1e-6
+
+
+# ---------------------------------------------------------------------------
+# the real UR10e (skipped when ../shared/data is absent): held out on recordings the fit never saw,
+# against the authors' full identified model (their link inertials + friction + rotor inertia), which is
+# evaluated at run time by scripts/compare_full_model.py and never enters the diagnosis
+# ---------------------------------------------------------------------------
+def test_ur10e_diagnosis_against_the_authors_full_model(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    from cobot_observer.diagnosis import diagnose
+    from conftest import shared
+    urdf = shared("ur10e", "ur10e.urdf")
+    table = shared("ur10e", "authors_rigid_body_parameters.txt")
+    rec = [shared("ur10e", "recordings", f) for f in
+           ("20_02_12-50sec_12harm.csv", "20_02_19_14harm50sec.csv", "20_02_05-20sec_12harm.csv")]
+    root = Path(__file__).resolve().parents[1]
+    published = root / "docs" / "diagnosis_ur10e" / "published_params.json"
+    out = tmp_path / "o"
+    r = diagnose(urdf, None, rec[:1], out, validate=rec[1:], compare=published, plot=False, show_progress=False)
+    spec = importlib.util.spec_from_file_location("compare_full_model", root / "scripts" / "compare_full_model.py")
+    cmp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cmp)
+    cmp.main(["--urdf", str(urdf), "--table", str(table), "--published", str(published), "--out", str(out),
+              str(rec[0]), "--validate", *map(str, rec[1:])])
+    c = json.loads((out / "full_model_comparison.json").read_text())
+    ratio = c["diagnosed_over_published_full"]
+    print("\n[ur10e] diagnosed / authors' full model: " + ", ".join(f"{j} {v:.3f}" for j, v in ratio.items())
+          + f"; mean {c['mean_ratio']:.3f}")
+    # the same numbers as the diagnosis' own (the comparison rebuilt the identical data set)
+    for j in r["joints"]:
+        assert c["rmse"]["diagnosed"][j] == pytest.approx(r["rmse_after"][j], rel=1e-6)
+    # what the current tool reaches (measured 2026-12-15: 1.04 0.92 0.92 0.84 1.00 1.03, mean 0.96); the
+    # issue's aim (<= 1 on every joint, <= 0.85 on average) is NOT reached on pan and wrists 2-3
+    assert ratio["shoulder_lift_joint"] <= 0.95 and ratio["elbow_joint"] <= 0.95
+    assert ratio["wrist_1_joint"] <= 0.9
+    assert all(v <= 1.06 for v in ratio.values()), ratio
+    assert c["mean_ratio"] <= 0.98
+    # the physics it names: a link inertial on the gravity-loaded part of the arm
+    assert any(f["effect"] == "link_inertial" and f["joint"] in ("shoulder_lift_joint", "elbow_joint", "wrist_1_joint")
+               for f in r["findings"]), [f["explanation"] for f in r["findings"]]
