@@ -159,6 +159,8 @@ def forearm(lab):  # noqa: F811
 def test_concealed_link_inertial_is_named_on_the_right_link(forearm):
     r = forearm
     first = r["findings"][0]
+    print("\n[link_inertial forearm] " + first["explanation"] + " | held-out RMSE "
+          + ", ".join(f"{j} {r['rmse_before'][j]:.3g} -> {r['rmse_after'][j]:.3g}" for j in r["joints"]))
     assert (first["effect"], first["joint"]) == ("link_inertial", "j3"), [f["explanation"] for f in r["findings"]]
     assert "forearm_link" in first["explanation"] and "link mass/COM" in first["explanation"]
     mass = first["parameters"]["mass"]
@@ -176,6 +178,25 @@ def test_concealed_link_inertial_is_named_on_the_right_link(forearm):
     for f in r["findings"][1:]:
         assert f["torque_explained"] < 0.1 * first["torque_explained"], f["explanation"]
     assert r["check_params_file"]["max_abs_difference"] < 1e-6
+
+
+def test_links_the_motion_cannot_tell_apart_are_reported_ambiguous(lab):  # noqa: F811
+    """With wrist 1 held still, wrist_1_link rides rigidly on the forearm, and a mass near the wrist-2 axis is
+    the same on wrist_1_link and wrist_2_link: a heavier wrist_1_link is also a forearm or a wrist_2_link
+    inertial change on this data. The tool must say so (and what motion separates them), not guess."""
+    frozen = {"fourier_amplitude": [1.0, 0.6, 0.8, 0.0, 1.2, 1.5]}
+    rec = lab["record"]("link_inertial_wrist1_frozen", [{"effect": "link_inertial", "joint": "j4", "parameters": {
+        "mass": 1.37 * 1.4, "com": [0.0, -0.01634, -0.0018]}}], **frozen)
+    r = run(lab, rec, "link_inertial_wrist1_frozen")
+    amb = [a for a in r["ambiguous"] if a["effects"].count("link_inertial") >= 2]
+    assert amb, ([a["text"] for a in r["ambiguous"]], [f["explanation"] for f in r["findings"]])
+    text = amb[0]["text"]
+    print(f"\n[ambiguous links] {text} | separate by: {amb[0]['separating_motion']}")
+    assert "wrist_1_link" in text and ("forearm_link" in text or "wrist_2_link" in text), text
+    assert "j4" in amb[0]["separating_motion"] or "j3" in amb[0]["separating_motion"], amb[0]["separating_motion"]
+    # nothing is guessed: neither link is written as a finding
+    assert not [f for f in r["findings"] if f["effect"] == "link_inertial" and f["joint"] in ("j3", "j4")], \
+        [f["explanation"] for f in r["findings"]]
 
 
 # ---------------------------------------------------------------------------
