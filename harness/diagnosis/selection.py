@@ -168,37 +168,46 @@ def solve(terms: list[Term], e: np.ndarray, w: np.ndarray, rows: np.ndarray, J: 
 
     Normal equations of the column-scaled system, solved with a rank-revealing
     lstsq (near-collinear columns get the minimum-norm solution instead of blowing up).
+    They are summed joint by joint over the terms that have columns on that joint (a per-joint
+    candidate's columns are zero on the other joints), which is the same system without stacking
+    every term's (rows x joints) block.
     """
     N, n = e.shape
-    bases, cols = [], []
-    base = np.zeros((N, len(J)))
-    for t in terms:
-        b, C = t.cand.design(t.nl)
-        b = None if b is None else b[:, J]
-        bases.append(b)
-        cols.append(C[:, J, :])
+    designs = [t.cand.design(t.nl) for t in terms]
+    p = [C.shape[2] for _, C in designs]
+    off = np.concatenate([[0], np.cumsum(p)]).astype(int)
+    where = [None if t.cand.joint is None or not hasattr(t.cand, "joints") else set(t.cand.joints.tolist())
+             for t in terms]
+    active = [[j for j in J.tolist() if where[k] is None or j in where[k]] for k in range(len(terms))]
+    base = np.zeros((N, n))
+    for b, _ in designs:
         if b is not None:
-            base += b
-    p = [C.shape[2] for C in cols]
-    theta_all = np.zeros(sum(p))
-    if sum(p):
-        A = np.concatenate(cols, axis=2)[rows] * w[J][None, :, None]
-        A = A.reshape(-1, A.shape[2])
-        y = ((e[rows][:, J] - base[rows]) * w[J][None, :]).reshape(-1)
-        scale = np.sqrt(np.einsum("ij,ij->j", A, A))
+            base[:, J] += b[:, J]
+    theta_all = np.zeros(int(off[-1]))
+    if off[-1]:
+        P = int(off[-1])
+        AtA, Aty = np.zeros((P, P)), np.zeros(P)
+        r = e[rows] - base[rows]
+        for j in J.tolist():
+            idx = [k for k in range(len(terms)) if p[k] and j in active[k]]
+            if not idx:
+                continue
+            sl = np.concatenate([np.arange(off[k], off[k + 1]) for k in idx])
+            Aj = np.concatenate([designs[k][1][rows, j, :] for k in idx], axis=1) * w[j]
+            AtA[np.ix_(sl, sl)] += Aj.T @ Aj
+            Aty[sl] += Aj.T @ (r[:, j] * w[j])
+        scale = np.sqrt(np.diag(AtA))
         scale[scale == 0] = 1.0
-        A /= scale
-        theta_all = np.linalg.lstsq(A.T @ A, A.T @ y, rcond=1e-10)[0] / scale
+        theta_all = np.linalg.lstsq(AtA / np.outer(scale, scale), Aty / scale, rcond=1e-10)[0] / scale
     pred = np.zeros((N, n))
-    theta, contrib, k = [], [], 0
-    for b, C, m in zip(bases, cols, p):
-        th = theta_all[k:k + m]
-        k += m
+    theta, contrib = [], []
+    for k, (b, C) in enumerate(designs):
+        th = theta_all[off[k]:off[k + 1]]
         c = np.zeros((N, n))
         if b is not None:
-            c[:, J] += b
-        if m:
-            c[:, J] += C @ th
+            c[:, J] += b[:, J]
+        if p[k] and active[k]:
+            c[:, active[k]] += C[:, active[k], :] @ th
         pred += c
         theta.append(th)
         contrib.append(c)
