@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pinocchio as pin
 import pytest
 from cobot_observer.build import model_files
 from cobot_observer_core import inertials as li

@@ -448,7 +448,7 @@ class Selector:
         return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
 
     def run(self, progress=None, label: str = "diagnose") -> Selection:
-        opt, n = self.opt, self.ctx.n
+        opt = self.opt
         sel = Selection()
         model: list[Term] = []          # accepted + nuisance
         pred = np.zeros_like(self.e)
