@@ -124,8 +124,9 @@ def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, 
     derived = _derived(cand, p, cov)
     label = cand.variable()[0]
     f = {"effect": cand.effect, "joint": cand.joint_name, "parameters": p, "uncertainty": uncertainty,
-         "rmse_before": rb[names[main]] if cand.joint is not None else rb,
-         "rmse_after": ra[names[main]] if cand.joint is not None else ra,
+         # one number for an effect on one joint; per joint for one that loads several (arm, link inertial)
+         "rmse_before": rb[names[main]] if len(own) == 1 else rb,
+         "rmse_after": ra[names[main]] if len(own) == 1 else ra,
          "where": {"joint": names[main], "variable": label,
                    "regions": regions(ctx.ds, ctx.G, contrib, rows, main)[:3],
                    "windows": windows(ctx.ds, contrib, rows, main)},
