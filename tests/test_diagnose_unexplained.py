@@ -15,11 +15,13 @@ cobot6r (its rotor inertias, no friction) with the default options:
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.diagnosis import diagnose
@@ -208,9 +210,12 @@ def test_heavier_forearm_same_accepted_set_for_every_noise_seed(lab):
 def test_heavier_forearm_reported_sigma_agrees_with_the_seed_spread(lab):
     """Per parameter of every finding: the spread over 4 seeds is at most 2 x the median reported
     sigma (not overconfident), the median sigma at most 25 x the spread (not uselessly wide), and
-    every seed's 95 % interval contains the other seeds' mean."""
+    each seed's value agrees with the other seeds' mean within the reported sigmas (family-wise 5 %).
+    (With ``link_inertial`` in the vocabulary the heavier forearm is one finding, forearm_link's mass.)"""
     runs = lab["heavy"]()
     assert all(_accepted(r) == _accepted(runs[0]) for r in runs)
+    n_checks = sum(len(f["uncertainty"]) for f in runs[0]["findings"]) * len(runs)
+    z = float(norm.isf(0.025 / max(n_checks, 1)))
     rows = []
     for f0 in runs[0]["findings"]:
         fs = [next(f for f in r["findings"] if f["key"] == f0["key"]) for r in runs]
@@ -226,9 +231,12 @@ def test_heavier_forearm_reported_sigma_agrees_with_the_seed_spread(lab):
             spread = float(np.std(x, ddof=1))
             rows.append((f0["key"], key, spread, float(np.median(sd))))
             assert spread <= 2.0 * np.median(sd), (f0["key"], key, x, sd)
+            # each seed against the mean of the others: the difference has variance sd_i^2 + mean(sd^2)/3
+            # (not sd_i^2); z is Bonferroni over every (parameter, seed) check of this test (5 % in all)
             for i in range(len(x)):
-                others = np.delete(x, i).mean()
-                assert abs(x[i] - others) <= 1.96 * sd[i] + 1e-12, (f0["key"], key, x, sd)
+                others = np.delete(x, i)
+                bound = z * math.sqrt(sd[i] ** 2 + np.mean(np.delete(sd, i) ** 2) / len(others))
+                assert abs(x[i] - others.mean()) <= bound + 1e-12, (f0["key"], key, x, sd)
             assert np.median(sd) <= 25.0 * max(spread, 1e-12), (f0["key"], key, x, sd)
     print("\n[heavy forearm] parameter: seed spread vs median reported sigma (ratio sigma/spread)\n  "
           + "\n  ".join(f"{k} {p}: {s:.3g} vs {m:.3g} ({m / s:.1f})" for k, p, s, m in rows))

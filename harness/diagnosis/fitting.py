@@ -38,37 +38,46 @@ def solve(terms: list[Term], e: np.ndarray, w: np.ndarray, rows: np.ndarray, J: 
 
     Normal equations of the column-scaled system, solved with a rank-revealing
     lstsq (near-collinear columns get the minimum-norm solution instead of blowing up).
+    They are summed joint by joint over the terms that have columns on that joint (a per-joint
+    candidate's columns are zero on the other joints), which is the same system without stacking
+    every term's (rows x joints) block.
     """
     N, n = e.shape
-    bases, cols = [], []
-    base = np.zeros((N, len(J)))
-    for t in terms:
-        b, C = t.cand.design(t.nl)
-        b = None if b is None else b[:, J]
-        bases.append(b)
-        cols.append(C[:, J, :])
+    designs = [t.cand.design(t.nl) for t in terms]
+    p = [C.shape[2] for _, C in designs]
+    off = np.concatenate([[0], np.cumsum(p)]).astype(int)
+    where = [None if t.cand.joint is None or not hasattr(t.cand, "joints") else set(t.cand.joints.tolist())
+             for t in terms]
+    active = [[j for j in J.tolist() if where[k] is None or j in where[k]] for k in range(len(terms))]
+    base = np.zeros((N, n))
+    for b, _ in designs:
         if b is not None:
-            base += b
-    p = [C.shape[2] for C in cols]
-    theta_all = np.zeros(sum(p))
-    if sum(p):
-        A = np.concatenate(cols, axis=2)[rows] * w[J][None, :, None]
-        A = A.reshape(-1, A.shape[2])
-        y = ((e[rows][:, J] - base[rows]) * w[J][None, :]).reshape(-1)
-        scale = np.sqrt(np.einsum("ij,ij->j", A, A))
+            base[:, J] += b[:, J]
+    theta_all = np.zeros(int(off[-1]))
+    if off[-1]:
+        P = int(off[-1])
+        AtA, Aty = np.zeros((P, P)), np.zeros(P)
+        r = e[rows] - base[rows]
+        for j in J.tolist():
+            idx = [k for k in range(len(terms)) if p[k] and j in active[k]]
+            if not idx:
+                continue
+            sl = np.concatenate([np.arange(off[k], off[k + 1]) for k in idx])
+            Aj = np.concatenate([designs[k][1][rows, j, :] for k in idx], axis=1) * w[j]
+            AtA[np.ix_(sl, sl)] += Aj.T @ Aj
+            Aty[sl] += Aj.T @ (r[:, j] * w[j])
+        scale = np.sqrt(np.diag(AtA))
         scale[scale == 0] = 1.0
-        A /= scale
-        theta_all = np.linalg.lstsq(A.T @ A, A.T @ y, rcond=1e-10)[0] / scale
+        theta_all = np.linalg.lstsq(AtA / np.outer(scale, scale), Aty / scale, rcond=1e-10)[0] / scale
     pred = np.zeros((N, n))
-    theta, contrib, k = [], [], 0
-    for b, C, m in zip(bases, cols, p):
-        th = theta_all[k:k + m]
-        k += m
+    theta, contrib = [], []
+    for k, (b, C) in enumerate(designs):
+        th = theta_all[off[k]:off[k + 1]]
         c = np.zeros((N, n))
         if b is not None:
-            c[:, J] += b
-        if m:
-            c[:, J] += C @ th
+            c[:, J] += b[:, J]
+        if p[k] and active[k]:
+            c[:, active[k]] += C[:, active[k], :] @ th
         pred += c
         theta.append(th)
         contrib.append(c)
@@ -101,6 +110,8 @@ def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur
             return float(np.sum(x * x))
         if isinstance(cand, Payload):
             best = _refine_payload(cand, r, w[J], rows, J)
+        elif hasattr(cand, "refine"):             # its own (physical, regularised) fit: link_inertial
+            best = cand.refine(r, w[J], rows, J, _projector(accepted, w, rows, J))
         else:
             best = _grid_refine(cand, cost_fixed)
         return solve(accepted + [Term(cand, np.atleast_1d(best))], e, w, rows, J)
@@ -108,6 +119,32 @@ def fit_candidate(cand: Candidate, accepted: list[Term], e, w, rows, J, pred_cur
     def cost(x: float) -> float:
         return weighted_sse(solve(accepted + [Term(cand, np.array([x]))], e, w, rows, J), e, w, rows)
     return solve(accepted + [Term(cand, np.array([_grid_refine(cand, cost)]))], e, w, rows, J)
+
+
+def refit_nl(cand: Candidate, others: list[Term], e, w, rows, J) -> np.ndarray:
+    """A self-fitting candidate's (link_inertial) nonlinear parameters with ``others`` in the model:
+    its fit on the residual of the others, their linear terms projected out (one solve)."""
+    pred = solve(others, e, w, rows, J).pred if others else np.zeros_like(e)
+    return cand.refine((e - pred)[rows][:, J], w[J], rows, J, _projector(others, w, rows, J))
+
+
+def _projector(terms: list[Term], w, rows, J):
+    """P_perp of the weighted, stacked linear columns of ``terms`` (fit rows, joints J), or None.
+
+    Variable projection (Golub & Pereyra 1973): a nonlinear term fitted on P_perp(residual) with
+    P_perp(its columns) is fitted as if the linear terms were refitted with it at every step.
+    """
+    cols = []
+    for t in terms:
+        _, C = t.cand.design(t.nl)
+        if C.shape[2]:
+            cols.append((C[rows][:, J, :] * w[J][None, :, None]).reshape(-1, C.shape[2]))
+    if not cols:
+        return None
+    X = np.concatenate(cols, axis=1)
+    X = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)
+    G = np.linalg.pinv(X.T @ X, rcond=1e-10, hermitian=True)     # normal equations: p is small
+    return lambda M: M - X @ (G @ (X.T @ M))
 
 
 def _grid_refine(cand: Candidate, cost) -> float:

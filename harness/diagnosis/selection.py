@@ -49,7 +49,7 @@ import numpy as np
 
 from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_problem, stability_problem
 from .profile import TOP, adopt, rerank
-from .fitting import Fit, Term, fit_candidate, solve, weighted_sse  # noqa: F401  (re-exported)
+from .fitting import Fit, Term, fit_candidate, refit_nl, solve, weighted_sse  # noqa: F401  (re-exported)
 from .library import NESTED, Candidate, Context
 from .signals import Options
 from .stats import dm_test, encompassing, weighted_corr
@@ -149,7 +149,8 @@ class Selector:
         (Payload and delay have only nonlinear parameters: once accepted they are a
         fixed torque and couple nothing; the final model refines them again.)
         """
-        if cand.joint is None or any(t.cand.joint is None and t.cand.lin_names for t in terms):
+        if (cand.joint is None or getattr(cand, "fits_all_joints", False)
+                or any(t.cand.joint is None and t.cand.lin_names for t in terms)):
             return np.arange(self.ctx.n)
         return np.array([cand.joint])
 
@@ -159,11 +160,21 @@ class Selector:
         return float(np.sqrt(np.mean(r * r))) if len(r) else float("nan")
 
     def trial(self, cand: Candidate, model: list[Term], pred_cur: np.ndarray, w: np.ndarray) -> Trial:
-        J = self.joints_for(cand, model)
+        # link inertials already in the model that load this candidate's joints are refitted with it
+        # (their torque is no longer fixed once an effect on a joint they load enters; see repolish)
+        links = [t for t in model if hasattr(t.cand, "refine") and t.cand is not cand
+                 and set(t.cand.joints.tolist()) & set(cand.joints.tolist())]
+        J = np.arange(self.ctx.n) if links else self.joints_for(cand, model)
         terms = [t for t in model if t.cand.joint is None or t.cand.joint in J]
         if len(J) < self.ctx.n:                 # fixed arm-wide torques enter as a known base
             terms = [t for t in terms if t.cand.joint is not None or not t.cand.lin_names]
         fit = fit_candidate(cand, terms, self.e, w, self.fit_rows, J, pred_cur)
+        if links:
+            order = list(fit.terms)             # the model's terms, then the candidate's
+            for t in links:
+                k = order.index(t)
+                order[k] = Term(t.cand, refit_nl(t.cand, order[:k] + order[k + 1:], self.e, w, self.fit_rows, J))
+            fit = solve(order, self.e, w, self.fit_rows, J)
         return self.score(cand, fit, pred_cur, w, J)
 
     def score(self, cand: Candidate, fit: Fit, pred_cur: np.ndarray, w: np.ndarray, J: np.ndarray) -> "Trial":
@@ -298,15 +309,28 @@ class Selector:
             adopt(model, best)
             model.append(best.term)
             remaining = [c for c in remaining if c.key not in drop]
-            touched = set(range(n)) if best.cand.joint is None or hasattr(best, "profiled_nl") else {best.cand.joint}
+            # every joint whose prediction it changed (a profiled trial moved the arm-wide terms too)
+            touched = set(range(n)) if hasattr(best, "profiled_nl") else set(best.cand.joints.tolist())
             cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & touched)}
             pred = best.fit.pred
             w = self.weights(pred)
+            self.repolish(model, w)
             pred = self.refit(model, w).pred
             if not remaining:
                 break
         sel.weights = w
         return sel
+
+    def repolish(self, model: list[Term], w: np.ndarray) -> None:
+        """Refit the terms with their own nonlinear fit (link inertials) with everything accepted since.
+
+        Such a term is a fixed torque once accepted; what it absorbed before a later effect (the friction
+        of a joint it loads) existed would stay in it. In place: ``sel.accepted`` holds the same terms.
+        """
+        J = np.arange(self.ctx.n)
+        for t in model:
+            if hasattr(t.cand, "refine"):
+                t.nl = refit_nl(t.cand, [o for o in model if o is not t], self.e, w, self.fit_rows, J)
 
     def indistinguishable(self, best: Trial, ok: list[Trial]) -> tuple[Trial, list[Trial]]:
         """Candidates the held-out data cannot tell from the best one (see module doc).
@@ -319,7 +343,7 @@ class Selector:
         for t in ok:
             if t is best:
                 continue
-            if best.cand.joint is not None and t.cand.joint is not None and t.cand.joint != best.cand.joint:
+            if not set(best.cand.joints.tolist()) & set(t.cand.joints.tolist()):   # act on other joints
                 continue
             c = abs(weighted_corr(best.contrib[te], t.contrib[te]))
             if c < self.opt.ambiguity_corr:
@@ -377,10 +401,16 @@ class Selector:
                           "rmse_after": {names[j]: t.rmse_after[j] for j in own}})
         own = best.cand.joints
         return {"effects": [i["effect"] for i in items], "joint": best.cand.joint_name,
-                "text": "ambiguous: " + " or ".join(
-                    f"{i['effect']}" + (f" on {i['joint']}" if i["joint"] else "") for i in items),
+                "text": "ambiguous: " + " or ".join(_what(t.cand) for t in [best] + alts),
                 "candidates": items,
                 "rmse_before": {names[j]: best.rmse_before[j] for j in own},
                 "correlation": [getattr(a, "corr", None) for a in alts],
                 "p_best_better": [getattr(a, "p_vs_best", None) for a in alts],
                 "separating_motion": separating_motion(best.cand, [a.cand for a in alts])}
+
+
+def _what(cand: Candidate) -> str:
+    """'position_ripple on elbow_joint', 'forearm_link (elbow_joint)' for a link inertial."""
+    if hasattr(cand, "label"):
+        return cand.label()
+    return cand.effect + (f" on {cand.joint_name}" if cand.joint_name else "")

@@ -23,6 +23,8 @@ def magnitudes(cand: Candidate, p: dict, unc: dict) -> list[tuple[str, float, fl
     delay the delay. Shape parameters (Stribeck velocity, centre of mass) are not tested.
     """
     spec = fx.EFFECTS[cand.effect]
+    if hasattr(cand, "magnitudes"):             # the candidate knows its own null (link_inertial)
+        return cand.magnitudes(p, unc)
     if cand.lin_names:
         lin0 = np.zeros(len(cand.lin_names))
         nl_now = _nl_of(cand, p)
