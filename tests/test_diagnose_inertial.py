@@ -229,12 +229,11 @@ def test_ur10e_diagnosis_against_the_authors_full_model(tmp_path):
     # the same numbers as the diagnosis' own (the comparison rebuilt the identical data set)
     for j in r["joints"]:
         assert c["rmse"]["diagnosed"][j] == pytest.approx(r["rmse_after"][j], rel=1e-6)
-    # what the current tool reaches (measured 2026-12-15: 1.04 0.92 0.92 0.84 1.00 1.03, mean 0.96); the
-    # issue's aim (<= 1 on every joint, <= 0.85 on average) is NOT reached on pan and wrists 2-3
-    assert ratio["shoulder_lift_joint"] <= 0.95 and ratio["elbow_joint"] <= 0.95
-    assert ratio["wrist_1_joint"] <= 0.9
-    assert all(v <= 1.06 for v in ratio.values()), ratio
-    assert c["mean_ratio"] <= 0.98
+    # measured 2026-12-15 (merged vocabulary and rules): 0.94 0.80 0.74 0.85 1.00 0.97, mean 0.88. The
+    # issue's aim: <= 1 on every joint (reached; wrist 2 by 0.4 %), <= 0.85 on average (NOT reached)
+    assert all(v <= 1.0 for v in ratio.values()), ratio
+    assert ratio["shoulder_lift_joint"] <= 0.85 and ratio["elbow_joint"] <= 0.8
+    assert c["mean_ratio"] <= 0.9
     # the physics it names: a link inertial on the gravity-loaded part of the arm
     assert any(f["effect"] == "link_inertial" and f["joint"] in ("shoulder_lift_joint", "elbow_joint", "wrist_1_joint")
                for f in r["findings"]), [f["explanation"] for f in r["findings"]]

@@ -7,7 +7,9 @@ and scored on the held-out rows. The one with the largest noise-weighted
 held-out gain is accepted by the rule (:data:`RULE`):
 
 (a) practical size: on one of its joints the held-out RMSE drops by at least
-    max(min_rel_gain * current RMSE, min_gain, noise_floor * in-band noise level);
+    min_rel_gain * current RMSE, and the torque it explains there, sqrt(RMSE_before^2 -
+    RMSE_after^2), is at least max(min_gain, noise_floor * in-band noise level) (the size of
+    what it explains: an RMSE drop shrinks with whatever else the joint still misses);
 (b) significance: the one-sided HAC forecast-encompassing test
     (:func:`.stats.encompassing`) of the held-out residual on the candidate's
     held-out prediction gives p * K < alpha, K = candidates tried in the step
@@ -43,6 +45,8 @@ nuisance term for the later steps, and not written to the parameter file.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,8 +61,8 @@ from .uncertainty import Z95, magnitude_problem, magnitudes, uncertainty  # noqa
 RULE = ("greedy forward selection on held-out data: at each step every remaining candidate is fitted (with the "
         "effects accepted so far) on the fit data and scored on the held-out data; the one with the largest "
         "noise-weighted held-out gain is accepted if (a) on one of its joints the held-out RMSE drops by "
-        ">= max({rel:.0%} of that joint's current held-out RMSE, {abs:g} N·m, {nf:g} x the joint's in-band noise "
-        "level), "
+        ">= {rel:.0%} of itself and the torque it explains there, sqrt(RMSE_before² - RMSE_after²), is "
+        ">= max({abs:g} N·m, {nf:g} x the joint's in-band noise level), "
         "(b) the one-sided Harvey-Leybourne-Newbold forecast-encompassing test (held-out residual before "
         "regressed on the candidate's held-out prediction; Newey-West HAC variance, bandwidth >= {hac:g} s "
         "and >= the decorrelation lag; Student-t with T/L-1 dof) gives p x K < {alpha:g}, K = number of "
@@ -190,8 +194,7 @@ class Selector:
         before = {int(j): self.rmse(pred_cur, j) for j in range(self.ctx.n)}
         after = {int(j): self.rmse(new, j) for j in range(self.ctx.n)}
         own = cand.joints
-        floor_ok = any(before[j] - after[j] >= max(self.opt.min_rel_gain * before[j], self.floor[j])
-                       for j in own)
+        floor_ok = any(self.practical(before[j], after[j], j) for j in own)
         fit.pred = new
         tr = Trial(cand, fit, before, after, float(d.mean()), d, stat, p, p_dm, floor_ok, fit.physical())
         tr.r0, tr.r1, tr.J = r0, r1, J
@@ -208,6 +211,15 @@ class Selector:
         return solve(model, self.e, w, self.fit_rows, np.arange(self.ctx.n))
 
     # -- the loop --------------------------------------------------------------------
+    def practical(self, before: float, after: float, j: int) -> bool:
+        """Rule (a) on joint j: its held-out RMSE falls by at least min_rel_gain of itself, and the torque
+        the candidate explains there, sqrt(before^2 - after^2) (RMS, N·m), is at least the practical floor
+        max(min_gain, noise_floor x in-band noise). (The floor is compared with the size of what it
+        explains, not with the RMSE drop: a drop shrinks with whatever else the joint still misses.)"""
+        gained = before * before - after * after
+        return (gained > 0 and before - after >= self.opt.min_rel_gain * before
+                and math.sqrt(gained) >= self.floor[j])
+
     def harm_tolerance(self, j: int) -> float:
         """Rule (d): how much a joint's held-out RMSE may rise [N·m] (not resolved below this)."""
         return HARM_FRACTION * float(self.floor[j])
