@@ -16,10 +16,10 @@ import pytest
 from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cli import main
 from cobot_observer.diagnosis import diagnose
-from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.recording import recording_columns, write_csv
 from cobot_observer_core import load_model
 from conftest import shared
+from plant_runs import sample_plant
 
 NOISE = {"noise_tau": 0.05, "noise_q": 1e-5, "noise_qd": 1e-3}
 FOURIER = {"trajectory": 2, "q_start": [0.0, -0.6, 1.2, -0.5, 0.8, 0.0],
@@ -50,19 +50,8 @@ def lab(tmp_path_factory):
         tp.write_text(json.dumps(true))
         fmu = build_fmu("plant", urdf, tp, root / "fmus", f"true_{name}", reuse=True)
         prm = dict(FOURIER, **plant)
-        inst = FmuInstance(fmu, "plant")
-        try:
-            inst.initialize(0.0, T_END, prm)
-            vrs = [inst.vr(f"{b}[{i}]") for b in ("q", "qd", "tau") for i in range(1, 7)]
-            N = round(T_END / STEP) + 1
-            rows = []
-            for k in range(N):
-                rows.append(inst.fmu.getReal(vrs))
-                if k < N - 1:
-                    inst.fmu.doStep(currentCommunicationPoint=k * STEP, communicationStepSize=STEP)
-        finally:
-            inst.close()
-        a = np.array(rows)
+        a = sample_plant(fmu, T_END, STEP, prm)
+        N = len(a)
         path = root / f"rec_{name}.csv"
         write_csv(path, recording_columns(np.arange(N) * STEP, a[:, :6], a[:, 6:12], a[:, 12:]))
         cache[name] = path

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from cobot_observer.build import build_fmu, model_files
 from cobot_observer.cli import main
-from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.diagnosis import diagnose
 from cobot_observer.diagnosis.signals import Options
+from plant_runs import sample_plant
 from cobot_observer.recording import read_recording, recording_columns, write_csv
 from cobot_observer_core import MomentumObserver, ModelError, kernel, load_model, run_offline
 from cobot_observer_core import effects as fx
@@ -56,19 +56,8 @@ def lab(tmp_path_factory):
         tp = root / f"true_{name}.json"
         tp.write_text(json.dumps(true))
         fmu = build_fmu("plant", urdf, tp, root / "fmus", f"true_{name}", reuse=True)
-        inst = FmuInstance(fmu, "plant")
-        try:
-            inst.initialize(0.0, t_end, dict(FOURIER, **noise))
-            vrs = [inst.vr(f"{b}[{i}]") for b in ("q", "qd", "tau", "tau_f") for i in range(1, 7)]
-            N = round(t_end / STEP) + 1
-            rows = []
-            for k in range(N):
-                rows.append(inst.fmu.getReal(vrs))
-                if k < N - 1:
-                    inst.fmu.doStep(currentCommunicationPoint=k * STEP, communicationStepSize=STEP)
-        finally:
-            inst.close()
-        a = np.array(rows)
+        a = sample_plant(fmu, t_end, STEP, dict(FOURIER, **noise), outputs=("q", "qd", "tau", "tau_f"))
+        N = len(a)
         path = root / f"rec_{name}.csv"
         write_csv(path, recording_columns(np.arange(N) * STEP, a[:, :6], a[:, 6:12], a[:, 12:18]))
         cache[name] = (path, tp, a[:, 18:])

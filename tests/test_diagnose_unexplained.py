@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 from cobot_observer.build import build_fmu, model_files
-from cobot_observer.cosim.fmu_host import FmuInstance
 from cobot_observer.diagnosis import diagnose
 from cobot_observer.diagnosis.acceptance import MIN_DISSIPATION
 from cobot_observer.diagnosis.signals import Options, make_dataset
 from cobot_observer.diagnosis.unexplained import ABOVE_NOISE
+from plant_runs import sample_plant
 from cobot_observer.recording import recording_columns, write_csv
 
 NOISE = {"noise_tau": 0.05, "noise_q": 1e-5, "noise_qd": 1e-3}
@@ -74,19 +74,8 @@ def lab(tmp_path_factory):
         tp = root / f"true_{name}.json"
         tp.write_text(json.dumps(true))
         fmu = build_fmu("plant", plant_urdf, tp, root / "fmus", fmu_name or f"true_{name}", reuse=True)
-        inst = FmuInstance(fmu, "plant")
-        try:
-            inst.initialize(0.0, T_END, dict(FOURIER, **plant))
-            vrs = [inst.vr(f"{b}[{i}]") for b in ("q", "qd", "tau") for i in range(1, 7)]
-            N = round(T_END / STEP) + 1
-            rows = []
-            for k in range(N):
-                rows.append(inst.fmu.getReal(vrs))
-                if k < N - 1:
-                    inst.fmu.doStep(currentCommunicationPoint=k * STEP, communicationStepSize=STEP)
-        finally:
-            inst.close()
-        a = np.array(rows)
+        a = sample_plant(fmu, T_END, STEP, dict(FOURIER, **plant))
+        N = len(a)
         rec = root / f"rec_{name}.csv"
         write_csv(rec, recording_columns(np.arange(N) * STEP, a[:, :6], a[:, 6:12], a[:, 12:]))
         out = root / f"out_{name}"

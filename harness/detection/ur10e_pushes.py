@@ -9,7 +9,7 @@ ten are free motion; ``20_01_31-load`` carries an undocumented payload and is le
 the threshold (peak of |r| / effective threshold during the burst).
 
 * compensated: the diagnosed model ``docs/diagnosis_ur10e/params.json`` (friction, rotor inertia,
-  a shoulder-lift 1q ripple and a small payload found from the recordings by ``diagnose``);
+  load-dependent friction, link inertials of the forearm and wrist 2 found from the recordings by ``diagnose``);
 * uncompensated: the nominal URDF alone (no friction, no rotor inertia).
 """
 from __future__ import annotations
