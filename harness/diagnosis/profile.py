@@ -96,5 +96,5 @@ def rerank(selector, trials: list, model: list[Term], pred_cur: np.ndarray, w) -
 def adopt(model: list[Term], tr) -> None:
     """Accepting a profiled trial: the model's arm-wide terms take its refitted nonlinear parameters
     (in place: the selection's accepted/nuisance lists hold the same terms)."""
-    for k, nl in getattr(tr, "profiled_nl", []):
+    for k, nl in tr.profiled_nl or []:
         model[k].nl = nl

@@ -110,6 +110,8 @@ class Trial:
     p_dm: float                 # Diebold-Mariano p value of the same comparison (reported)
     floor_ok: bool
     physical: bool
+    # a profiled trial (profile.py): the arm-wide terms' refitted nonlinear parameters (index, nl)
+    profiled_nl: list | None = None
 
     @property
     def term(self) -> Term:
@@ -235,7 +237,7 @@ class Selector:
 
     def harm_joints(self, tr: "Trial"):
         """The joints rules (d) and (d') judge a trial on (all, or a profiled trial's own)."""
-        return tr.cand.joints if hasattr(tr, "profiled_nl") else range(self.ctx.n)
+        return tr.cand.joints if tr.profiled_nl is not None else range(self.ctx.n)
 
     def interval_problem(self, tr: "Trial", w: np.ndarray) -> str | None:
         """Rule (e) on the trial's fit: None when its magnitude is resolved, else why not."""
@@ -322,7 +324,7 @@ class Selector:
             model.append(best.term)
             remaining = [c for c in remaining if c.key not in drop]
             # every joint whose prediction it changed (a profiled trial moved the arm-wide terms too)
-            touched = set(range(n)) if hasattr(best, "profiled_nl") else set(best.cand.joints.tolist())
+            touched = set(range(n)) if best.profiled_nl is not None else set(best.cand.joints.tolist())
             cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & touched)}
             pred = best.fit.pred
             w = self.weights(pred)
