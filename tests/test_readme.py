@@ -65,8 +65,11 @@ def _local(argv: list[str]) -> list[str]:
 
 
 def test_system_packages_are_the_ones_ci_installs():
-    apt = _commands(_block_with("apt-get install"))[0]
-    listed = set(apt[apt.index("install") + 1:])
+    cmds = _commands(_block_with("apt-get install"))
+    assert cmds[0] == ["apt-get", "update"], cmds          # unattended: fresh package lists, no prompt
+    apt = next(c for c in cmds if "install" in c)
+    assert "-y" in apt, apt
+    listed = {a for a in apt[apt.index("install") + 1:] if not a.startswith("-")}
     ci = (REPO / ".ci" / "run").read_text()
     needed = set(re.findall(r"need\+=\(([^)]*)\)", ci))
     ci_packages = {p for group in needed for p in group.split()}
@@ -79,8 +82,14 @@ def test_install_commands_are_valid_here():
     venv, pip, *_ = _commands(_block_with("pip install"))
     assert venv[:3] == ["python3", "-m", "venv"]
     assert subprocess.run([sys.executable, "-m", "venv", "--help"], capture_output=True).returncode == 0
-    assert pip[0] == ".venv/bin/pip" and pip[1:3] == ["install", "-e"]
-    extra = re.fullmatch(r"\.\[(\w+)\]", pip[3])
+    assert pip[0] == ".venv/bin/pip" and pip[1] == "install", pip
+    # the tested versions: the same constraints file .ci/run installs with
+    assert pip[2:4] == ["-c", "constraints.txt"] and (REPO / "constraints.txt").is_file(), pip
+    assert "-c constraints.txt" in (REPO / ".ci" / "run").read_text()
+    pins = [ln for ln in (REPO / "constraints.txt").read_text().splitlines() if ln and not ln.startswith("#")]
+    assert pins and all(re.fullmatch(r"[A-Za-z0-9_.\-]+==[^\s]+", ln) for ln in pins), pins[:5]
+    assert pip[4] == "-e", pip
+    extra = re.fullmatch(r"\.\[(\w+)\]", pip[5])
     assert extra, pip
     pyproject = (REPO / "pyproject.toml").read_text()
     assert re.search(rf"^{extra.group(1)} = \[", pyproject, re.M), f"no [{extra.group(1)}] extra in pyproject.toml"

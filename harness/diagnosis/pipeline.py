@@ -141,7 +141,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         "steps": sel.steps,
         # what the diagnosed model still misses on the held-out data (see unexplained.py)
         "unexplained": unexplained(ds, names, ctx.e, final.fit.pred, selector_lag(ds, opt), ctx.G,
-                                   final.rmse_before),
+                                   final.rmse_before, ctx.tau_model + final.fit.pred),
         "unexplained_rule": unexplained_rule(),
     }
     result["summary"] = summary(result)

@@ -24,8 +24,10 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
     periodogram; the columns pass the same parallel filter as the torque); the peak m per
     joint angle is tested (Wald test of (a, b) = 0).
   - ``grows_with`` |tau|, |qd| or |qdd| of that joint: r = a x + b |x| sgn(qd) + c |x| + d
-    (gain-like, friction-like and even growth; Wald test of (a, b, c) = 0); measure: RMS of r
-    where |x| is in its top fifth / RMS where it is in its lower half, which must be >= :data:`MIN_GROWTH`.
+    (gain-like, friction-like and even growth; Wald test of (a, b, c) = 0; tau is the diagnosed
+    model's torque, never the measured one); measure: RMS of r where |x| is in its top fifth / RMS
+    where it is in its lower half, which must be >= :data:`MIN_GROWTH`. Variables whose growth the
+    data cannot tell from the listed one's are named with it (``not_told_apart``, :func:`told_apart`).
   - ``trend``: r = c1 t + an intercept per recording (t test of c1); measure: the change of the
     residual's mean over the held-out time [N·m].
   - ``offset``: the residual's mean, with a time slope per recording in the regression.
@@ -131,6 +133,19 @@ def periodic_patterns(names: list[str], y: np.ndarray, rows: np.ndarray, min_lag
     return out
 
 
+def independent_columns(A: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
+    """An orthogonal basis (N, r) of the span of A's columns, r its numerical rank.
+
+    The growth columns can be (nearly) collinear: a joint whose torque keeps one sign has
+    tau = ±|tau|, and one whose speed follows its torque has |tau| sgn(qd) ~ tau. A Wald test on
+    collinear columns inverts a singular covariance, and its p value is then whatever the
+    machine's LAPACK makes of round-off. Tested on the span instead, it has r degrees of freedom.
+    """
+    U, S, _ = np.linalg.svd(A, full_matrices=False)
+    r = int(np.sum(S > rtol * S[0])) if len(S) and S[0] > 0 else 0
+    return U[:, :r] * S[:r]
+
+
 def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray) -> list[dict]:
     """Growth with |tau_j|, |qd_j|, |qdd_j|; concentration at j's velocity reversals (r: (N,)).
 
@@ -147,12 +162,13 @@ def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int,
         if np.ptp(ax) <= 0:
             continue
         cols = [x, ax] if name == "|qd|" else [x, ax * sgn, ax]      # |qd| sgn(qd) = qd
-        X = np.column_stack([(c - c.mean()) / np.ptp(ax) for c in cols] + [one])   # centred: the fit is zero-mean
-        k = len(cols)
+        B = independent_columns(np.column_stack([(c - c.mean()) / np.ptp(ax) for c in cols]))
+        X = np.column_stack([B, one])                   # centred: the fit is zero-mean
+        k = B.shape[1]
         coef, _, p = _hac_wald(X, y, list(range(k)), min_lag)
         hi, lo = ax >= np.percentile(ax, 80), ax <= np.percentile(ax, 50)
         ratio = math.sqrt(np.mean(z[hi]) / max(np.mean(z[lo]), 1e-30)) if hi.any() and lo.any() else float("nan")
-        out.append({"pattern": "grows_with", "variable": name, "p": p,
+        out.append({"pattern": "grows_with", "variable": name, "p": p, "_X": X,
                     "measure": {"rms_ratio_top_fifth_to_lower_half": ratio}, "fitted": X[:, :k] @ coef[:k]})
     qd = np.abs(ds.qd[rows, j])
     v95 = float(np.percentile(qd, 95))
@@ -257,13 +273,34 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
             break
         best = max(ok, key=lambda c: c["share_of_remaining"])
         used.add((best["pattern"], best["variable"]))
+        if best["pattern"] == "grows_with":
+            best["not_told_apart"] = told_apart(best, [c for c in ok if c is not best and c["pattern"] == "grows_with"],
+                                                y, rows, min_lag)
         fitted = best.pop("fitted", None)
         if fitted is not None:
             y[best.get("order", test_idx)] -= fitted
-        best.pop("tried", None)
-        best.pop("order", None)
+        for key in ("tried", "order", "_X"):
+            best.pop(key, None)
         best["text"] = pattern_text(best)
         out.append(best)
+    return out
+
+
+def told_apart(best: dict, others: list[dict], y: np.ndarray, rows: np.ndarray, min_lag: int) -> list[str]:
+    """The variables of other passing ``grows_with`` patterns that the data cannot tell from ``best``'s.
+
+    Growth with |tau| and with |qd| look alike where the torque follows the speed; which fits a
+    little better then depends on the noise. ``best`` is told apart from another pattern only if
+    it still explains something significant once the other one's fit is subtracted (a HAC Wald
+    test of best's columns on what the other leaves, p < :data:`ALPHA`); otherwise both are named.
+    """
+    out = []
+    X_best = best["_X"]
+    for c in others:
+        left = y[rows] - c["fitted"]
+        _, _, p = _hac_wald(X_best, left, list(range(X_best.shape[1] - 1)), min_lag)
+        if not p < ALPHA:
+            out.append(c["variable"])
     return out
 
 
@@ -274,7 +311,7 @@ def short_text(c: dict) -> str:
     if c["pattern"] == "offset":
         return f"offset by {c['measure']['mean']:+.2g} N·m on average"
     if c["pattern"] == "grows_with":
-        return f"growing with {c['variable']}"
+        return f"growing with {_growth_variables(c)}"
     if c["pattern"] == "trend":
         return "trending in time"
     return "concentrated at velocity reversals"
@@ -307,14 +344,20 @@ def summary(result: dict) -> str:
             + "; ".join(parts) + ".")
 
 
+def _growth_variables(c: dict) -> str:
+    return " or ".join([c["variable"]] + list(c.get("not_told_apart", [])))
+
+
 def pattern_text(c: dict) -> str:
     m = c["measure"]
     if c["pattern"] == "periodic":
         return (f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn "
                 f"({m['amplitude']:.2g} N·m, {c['share']:.0%} of the residual power)")
     if c["pattern"] == "grows_with":
-        return (f"growing with {c['variable']} (RMS {m['rms_ratio_top_fifth_to_lower_half']:.2g}x larger in the "
-                f"top fifth of {c['variable']} than in its lower half)")
+        alike = (f"; {' or '.join(c['not_told_apart'])} fits as well: not told apart on this data"
+                 if c.get("not_told_apart") else "")
+        return (f"growing with {_growth_variables(c)} (RMS {m['rms_ratio_top_fifth_to_lower_half']:.2g}x larger in "
+                f"the top fifth of {c['variable']} than in its lower half{alike})")
     if c["pattern"] == "trend":
         return f"trending in time ({m['change_over_held_out_time']:+.2g} N·m over the held-out time)"
     if c["pattern"] == "offset":
@@ -324,8 +367,13 @@ def pattern_text(c: dict) -> str:
 
 
 def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: int, G: np.ndarray,
-                rmse_before: dict[str, float]) -> dict:
-    """The ``unexplained`` block of diagnosis.json (see the module doc)."""
+                rmse_before: dict[str, float], tau_model: np.ndarray) -> dict:
+    """The ``unexplained`` block of diagnosis.json (see the module doc).
+
+    ``tau_model`` (N, n): the diagnosed model's torque, the variable of "growing with |tau|". Not the
+    measured torque: that holds the residual itself (and its noise), so a regression of the residual
+    on it would find the residual in its own regressor.
+    """
     rows = ds.test_rows
     r = e - pred
     moving = [k for k in range(len(names)) if np.ptp(ds.q[rows, k]) >= MIN_RANGE]
@@ -346,7 +394,7 @@ def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: 
             "ratio_to_noise": rmse / noise if noise > 0 else None,
             "where": {"regions": [g for g in reg if g["lift"] >= 1.5][:3] if above else [],
                       "windows": windows(ds, r, rows, j) if above else []},
-            "structure": describe(ds, names, r, rows, j, min_lag, ds.tau, cols),
+            "structure": describe(ds, names, r, rows, j, min_lag, tau_model, cols),
         }
     return out
 
