@@ -2,7 +2,11 @@ import os
 import sys
 from pathlib import Path
 
-import pytest
+# before anything imports numpy: one BLAS thread, as the cobot_observer package sets it (harness/__init__.py)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
