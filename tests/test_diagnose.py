@@ -153,7 +153,10 @@ def test_recording_that_matches_the_model_gives_no_findings(lab):
 
 
 def test_one_direction_motion_reports_coulomb_or_offset_as_ambiguous(lab):
-    """j1 turns at constant speed, never reversing: its Coulomb friction cannot be told from an offset."""
+    """j1 turns at constant speed, never reversing: its Coulomb friction cannot be told from an offset.
+
+    The tie is an equivalence class on this data: one member is written (the model is corrected), the
+    class is named in the finding and in ``ambiguous``, with the motion that separates its members."""
     rec = lab["record"]("one_way", [{"effect": "coulomb_friction", "joint": "j1", "parameters": {"fc": 1.0}}],
                         trajectory=4, joint_velocity=[0.2, 0, 0, 0, 0, 0], duration=2.0,
                         q_start=[-3.5, -0.6, 1.2, -0.5, 0.8, 0.0])
@@ -162,8 +165,14 @@ def test_one_direction_motion_reports_coulomb_or_offset_as_ambiguous(lab):
     assert amb, (r["ambiguous"], [f["explanation"] for f in r["findings"]])
     assert {"coulomb_friction", "torque_offset"} <= set(amb[0]["effects"])
     assert "both velocity directions" in amb[0]["separating_motion"]
-    assert not [f for f in r["findings"] if f["joint"] == "j1"]
     assert "ambiguous: " in amb[0]["text"]
+    on_j1 = [f for f in r["findings"] if f["joint"] == "j1"]
+    assert len(on_j1) == 1 and on_j1[0]["key"] == amb[0]["written_as"], [f["key"] for f in on_j1]
+    assert on_j1[0]["effect"] in ("coulomb_friction", "torque_offset")
+    size = on_j1[0]["parameters"].get("fc", on_j1[0]["parameters"].get("offset"))
+    assert size == pytest.approx(1.0, rel=0.2)                      # +1 N·m on this motion, either way
+    assert r["rmse_after"]["j1"] <= 0.5 * r["rmse_before"]["j1"]
+    assert "not told apart" in on_j1[0]["explanation"] and "both velocity directions" in on_j1[0]["explanation"]
 
 
 def test_collision_like_burst_is_found_and_excluded(lab):

@@ -675,7 +675,33 @@ class LinkInertial(Effect):
                                                      "Iyz", "Izz"))}
 
 
+def _resolved_text(r, fmt) -> str:
+    """What a link's fit resolves (harness/diagnosis/inertial.resolved_change), in words: a mass and a COM
+    shift only where their 95 % intervals exclude no change, else the first moment m·c the torques see."""
+    m, h, c = r["mass"], r["first_moment"], r["com"]
+
+    def vec(x, k=1.0):
+        return "(" + ", ".join(fmt(v * k) for v in x) + ")"
+    moment = (f"first moment m·c changed by {vec(h['change'])} ± {vec([1.96 * s for s in h['std']])} kg·m")
+    if m["resolved"] and c["resolved"]:
+        return (f"{r['link']}: mass {m['change']:+.3g} ± {1.96 * m['std']:.2g} kg, COM shifted by "
+                f"{vec(c['change'], 1e3)} ± {vec([1.96 * s for s in c['std']], 1e3)} mm")
+    if m["resolved"]:
+        return f"{r['link']}: mass {m['change']:+.3g} ± {1.96 * m['std']:.2g} kg (COM not resolved), {moment}"
+    if h["resolved"]:
+        return (f"{r['link']}: {moment} (mass and COM not separately resolved: mass change "
+                f"{m['change']:+.2g} ± {1.96 * m['std']:.2g} kg)")
+    return f"{r['link']}: no change of its mass or first moment resolved (only its higher base parameters)"
+
+
 def _link_finding(p, d, fmt):
+    if "links" in d:                               # the whole arm at once (rigid-body identification)
+        moved = [x for x in d["links"].values() if "resolved" in x
+                 and (x["resolved"]["mass"]["resolved"] or x["resolved"]["first_moment"]["resolved"])]
+        body = "; ".join(_resolved_text(x["resolved"], fmt) for x in moved) or "no single link's change resolved"
+        return f"rigid-body parameters of the arm (every link at once, base parameters): {body}"
+    if "resolved" in d:
+        return f"link inertial of {_resolved_text(d['resolved'], fmt)}"
     dc = d.get("change_com", [NAN] * 3)
     return (f"link mass/COM of {d.get('link', 'its child link')} off by {fmt(d.get('change_mass', NAN), 'kg')} "
             f"({d.get('change_mass_percent', NAN):+.0f} %), COM shifted by "

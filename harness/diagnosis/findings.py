@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from cobot_observer_core import effects as fx
 
-from .acceptance import dissipation, dissipation_problem, harm_p, harm_problem
+from .acceptance import dissipation, dissipation_problem, harm_p
 from .library import Context
 from .locate import regions, windows
 from .report import sentence
@@ -55,6 +55,9 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         pred_wo = np.zeros_like(e) if others is None else others.pred
         f = _finding(ctx, selector, t, k, fit, unc[k], pred_wo, before)
         f["also_consistent_with"] = sel.alternatives.get(t.cand.key, [])
+        if t.cand.key in sel.classes:                 # its equivalence class on this data
+            f["equivalent"] = sel.class_of(t.cand.key)
+            f["explanation"] = sentence(f)
         f["worse_within_tolerance"] = [
             {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
              "tolerance": selector.harm_tolerance(j),
@@ -67,9 +70,9 @@ def final_model(sel: Selection, selector: Selector) -> Final:
 
 
 def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict], w) -> tuple[int, str] | None:
-    """Rules (c), (c'), (d), (d') and (e) of the selection on the final joint refit: the failing term
+    """Rules (c), (c'), (d) and (e) of the selection on the final joint refit: the failing term
     that explains least (its index and why), or None when every term passes."""
-    e, n, names = selector.e, selector.ctx.n, selector.ctx.names
+    e, n = selector.e, selector.ctx.n
     J = np.arange(n)
     fails = []
     for k, t in enumerate(terms):
@@ -77,14 +80,12 @@ def final_check(selector: Selector, terms: list[Term], fit: Fit, unc: list[dict]
                    else np.zeros_like(e))
         wo = [selector.rmse(pred_wo, j) for j in range(n)]
         wi = [selector.rmse(fit.pred, j) for j in range(n)]
-        worse = [f"{names[j]} {wo[j]:.4g} → {wi[j]:.4g} N·m (tolerance {selector.harm_tolerance(j):.2g})"
-                 for j in range(n) if wi[j] > wo[j] + selector.harm_tolerance(j)]
+        worse = selector.harm(pred_wo, fit.pred)             # rule (d): beyond the floor and significant
         physical = t.cand.physical(fit.term_params(k))
         why = (f"in the final refit it makes the held-out RMSE worse: {', '.join(worse)}" if worse
                else "in the final refit its parameters are not physical: " + ", ".join(
                    f"{a} = {b}" for a, b in fit.term_params(k).items()) if not physical
                else dissipation_problem(selector.ctx, fit, t.cand)
-               or harm_problem(selector, pred_wo, fit.pred, selector.opt.alpha)
                or magnitude_problem(t.cand, fit.term_params(k), unc[k]))
         if why is not None:
             fails.append((sum(a * a - b * b for a, b in zip(wo, wi)), k, why))
@@ -122,6 +123,8 @@ def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, 
          "explanation": "", "torque_explained": explained,
          "explained_fraction": share, "derived": derived, "previous": cand.existing() or None,
          "key": cand.key}
+    if hasattr(cand, "entries"):                    # one finding, several parameter-file entries (whole arm)
+        f["entries"] = cand.entries(p)
     if fx.EFFECTS[cand.effect].kind == "friction" and cand.joint is not None:
         P, D = dissipation(ctx, fit, cand.joint)      # rule (c'): the joint's total friction, with it
         f["dissipation"] = {"joint": cand.joint_name, "mean_power": P, "dissipated_share": D}
@@ -145,7 +148,7 @@ def _derived(cand, p: dict, cov) -> dict:
         if key in p:
             out[f"change_{key}"] = p[key] - float(old[key] if key in old else spec.default[key])
     if hasattr(cand, "derived"):                 # e.g. a link inertial: its link, COM shift
-        out.update(cand.derived(p))
+        out.update(cand.derived(p, cov))
     if spec.diagnosis.amplitudes and cov is not None:
         keys, C, _ = cov
         idx = {k: i for i, k in enumerate(keys)}

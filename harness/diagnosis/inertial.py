@@ -113,10 +113,13 @@ class LinkInertial(Candidate):
     def physical(self, p):
         return li.physical_problem(p["mass"], p["com"], li.inertia_matrix(p["inertia"])) is None
 
-    def derived(self, p: dict) -> dict:
+    def derived(self, p: dict, cov=None) -> dict:
         dc = (np.asarray(p["com"]) - self.c0).tolist()
-        return {"link": self.link, "nominal_mass": self.m0, "change_com": dc,
-                "change_mass_percent": 100.0 * (p["mass"] - self.m0) / self.m0}
+        out = {"link": self.link, "nominal_mass": self.m0, "change_com": dc,
+               "change_mass_percent": 100.0 * (p["mass"] - self.m0) / self.m0}
+        if cov is not None:
+            out["resolved"] = resolved_change(self, p, *cov)
+        return out
 
     def variable(self):
         G = self.ctx.G[:, self.own]
@@ -204,3 +207,33 @@ class LinkInertial(Candidate):
     @staticmethod
     def _unpack(v: np.ndarray):
         return float(v[0]), v[1:4], li.inertia_matrix(v[4:10])
+
+
+def resolved_change(link: LinkInertial, p: dict, keys: list[str], C: np.ndarray, v0: np.ndarray,
+                    prefix: str = "") -> dict:
+    """What the data resolve of a link's inertial change, with 95 % HAC intervals (delta method).
+
+    The torques see a link through its base parameters; its mass and its COM are often not separately
+    identified (a mass change at the link's origin moves no joint it loads), while its first moment
+    m c, what gravity acts on, usually is. A quantity is *resolved* when its 95 % interval excludes no
+    change (|change| > 1.96 std). ``keys``, ``C``, ``v0``: the flat parameter covariance of the fit
+    (:func:`.uncertainty.uncertainty`); ``prefix`` selects the link's entries in a whole-arm fit."""
+    idx = {k: i for i, k in enumerate(keys)}
+    im = idx[prefix + "mass"]
+    ic = [idx[f"{prefix}com[{i}]"] for i in range(3)]
+    m, c = float(v0[im]), v0[ic]
+    dm = m - link.m0
+    sm = float(np.sqrt(max(C[im, im], 0.0)))
+    # first moment h = m c: dh/dm = c, dh/dc = m I
+    G = np.zeros((3, len(v0)))
+    G[:, im] = c
+    G[np.arange(3), ic] = m
+    dh = m * c - link.m0 * link.c0
+    sh = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, C, G), 0.0))
+    sc = np.sqrt(np.maximum(C[ic, ic], 0.0))
+    return {"link": link.link, "mass": {"change": dm, "std": sm, "resolved": bool(abs(dm) > 1.96 * sm)},
+            "first_moment": {"change": dh.tolist(), "std": sh.tolist(),
+                             "resolved": bool(np.any(np.abs(dh) > 1.96 * sh))},
+            "com": {"change": (c - link.c0).tolist(), "std": sc.tolist(),
+                    "resolved": bool(np.any(np.abs(c - link.c0) > 1.96 * sc))}}
+

@@ -407,6 +407,10 @@ def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: floa
         group = GROUPS[fx.EFFECTS[eff].diagnosis.group]
         if eff in chosen and not fx.EFFECTS[eff].diagnosis.per_joint and group.applies(ctx):
             out.append(group(eff, None, ctx))
+    if "link_inertial" in chosen and ArmInertials.applies(ctx):  # every link at once (rigid_body.py)
+        arm = ArmInertials("link_inertial", None, ctx)
+        if arm.valid and moving.any():
+            out.append(arm)
     return out
 
 
@@ -416,3 +420,4 @@ GROUPS.update({"load_friction": LoadFriction, "drift": Drift})
 from .inertial import LinkInertial  # noqa: E402  (it builds on Candidate and Context above)
 
 GROUPS["link_inertial"] = LinkInertial
+from .rigid_body import ArmInertials  # noqa: E402  (the whole-arm form of LinkInertial)

@@ -41,8 +41,8 @@ def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Sel
                  disable=not show_progress) as pb:
             sel = selector.run(progress=pb if show_progress else None, label=f"diagnose pass {attempt + 1}")
         final = final_model(sel, selector)
-        # bursts are looked for in what even the ambiguous (nuisance) terms leave unexplained
-        full = solve(sel.accepted + sel.nuisance, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))
+        # bursts are looked for in what the selected model leaves unexplained
+        full = solve(sel.accepted, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))
         found, exclude = bursts(ctx.ds, ctx.e - full.pred, opt, selector.floor, friction_level(ctx, full))
         new = exclude & ctx.ds.valid
         if attempt == 0 and new.any():
@@ -102,7 +102,8 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
     if new_params.joints is None:
         new_params.joints = list(names)
     for f in final.findings:
-        new_params.set_effect(f["effect"], f["joint"], f["parameters"])
+        for joint, values in f.get("entries") or [(f["joint"], f["parameters"])]:
+            new_params.set_effect(f["effect"], joint, values)
     notes = new_params.extra.setdefault("notes", [])
     if isinstance(notes, list):
         notes.append("effects added by cobot-observer diagnose: "
@@ -117,7 +118,9 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         "rmse_after": final.rmse_after,
         "findings": final.findings,
         "dropped": final.dropped,
-        "ambiguous": sel.ambiguous,
+        # the equivalence classes of the written findings (each says which member was written)
+        "ambiguous": [c for c in sel.ambiguous if c["written_as"] in {f["key"] for f in final.findings}],
+        "removed": sel.removed,
         "params_file": "params.json",
         "urdf": str(urdf), "out": str(out),
         "rule": rule_text(opt),

@@ -19,8 +19,11 @@ TOP = 6
 
 
 def arm_nonlinear(terms: list[Term]) -> list[int]:
-    """Indices of arm-wide terms with nonlinear parameters (payload, delay)."""
-    return [k for k, t in enumerate(terms) if t.cand.joint is None and t.cand.nl_names]
+    """Indices of terms with only nonlinear parameters that act on several joints (payload, delay, link
+    inertials): a fixed torque in a trial, refitted around the best few (their torque is no longer right
+    once an effect on a joint they load enters)."""
+    return [k for k, t in enumerate(terms)
+            if t.cand.nl_names and not t.cand.lin_names and len(t.cand.joints) > 1]
 
 
 def varpro(terms: list[Term], k: int, e, w, rows, J) -> np.ndarray:
@@ -68,8 +71,8 @@ def polish(terms: list[Term], e, w, rows, J, only: list[int] | None = None) -> l
 
 def profiled_model(selector, model: list[Term], tr, w) -> list[Term] | None:
     """The model with the trial's term, arm-wide nonlinear terms refitted; None if nothing to refit."""
-    idx = arm_nonlinear(model)
-    if not idx or tr.cand.joint is None:
+    idx = [k for k in arm_nonlinear(model) if set(model[k].cand.joints.tolist()) & set(tr.cand.joints.tolist())]
+    if not idx or len(tr.cand.joints) > 1:
         return None
     J = np.arange(selector.ctx.n)
     return polish(model + [tr.term], selector.e, w, selector.fit_rows, J, only=idx)
@@ -88,13 +91,14 @@ def rerank(selector, trials: list, model: list[Term], pred_cur: np.ndarray, w) -
         J = np.arange(selector.ctx.n)
         fit = solve(terms, selector.e, w, selector.fit_rows, J)      # the candidate's term is last
         new = selector.score(trials[i].cand, fit, pred_cur, w, J)
-        new.profiled_nl = [(k, terms[k].nl) for k in arm_nonlinear(model)]
+        new.profiled_nl = [(k, terms[k].nl) for k in arm_nonlinear(model)
+                           if set(model[k].cand.joints.tolist()) & set(trials[i].cand.joints.tolist())]
         out[i] = new
     return out
 
 
 def adopt(model: list[Term], tr) -> None:
     """Accepting a profiled trial: the model's arm-wide terms take its refitted nonlinear parameters
-    (in place: the selection's accepted/nuisance lists hold the same terms)."""
+    (in place: the selection's accepted list holds the same terms)."""
     for k, nl in tr.profiled_nl or []:
         model[k].nl = nl

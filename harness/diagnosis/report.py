@@ -79,7 +79,22 @@ def sentence(f: dict) -> str:
     rmse = f" ({share_txt}{RMSE_TEXT}: {_fmt(rb)} → {_fmt(ra, 'N·m')})"
     dg = _diagnosis(e)
     what = dg.finding(p, d, _fmt) if dg is not None and dg.finding is not None else e
-    return f"{who}: {what}{size}{rmse}."
+    eq = f.get("equivalent")
+    same = ""
+    if eq:
+        others = [c for c in eq["candidates"] if c["key"] != f["key"]]
+        same = (f" On this motion it is the same torque as {' or '.join(_member(c) for c in others)}: not told "
+                f"apart, written as this one; to separate them, {eq['separating_motion']}.")
+    return f"{who}: {what}{size}{rmse}.{same}"
+
+
+def _member(c: dict) -> str:
+    """'a payload', 'wrist_3_link (j6)', 'torque_offset on j1': one member of an equivalence class."""
+    if c["effect"] == "payload":
+        return f"a payload of {_fmt(c['parameters']['mass'], 'kg')}"
+    if c["effect"] == "link_inertial":
+        return f"a mass change of {c['joint']}'s child link"
+    return f"{c['effect']} on {c['joint'] or 'the arm'}"
 
 
 # ---------------------------------------------------------------------------
@@ -272,8 +287,11 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
               "file):", ""]
         L += [f"- {x['effect']} on {x['joint'] or 'the arm'}: {x['reason']}." for x in result["dropped"]]
     if result["ambiguous"]:
-        L += ["", "Ambiguous (not written to the parameter file):", ""]
-        L += [f"- {a['text']}: {a['separating_motion']}." for a in result["ambiguous"]]
+        L += ["", "Equivalent on this data (one member written to the parameter file, the class named):", ""]
+        L += [f"- {a['text']}: to tell them apart, {a['separating_motion']}." for a in result["ambiguous"]]
+    if result.get("removed"):
+        L += ["", "Entered the model and left it again once later effects were in (backward elimination):", ""]
+        L += [f"- step {x['step']}: {x['candidate']}: {x['reason']}." for x in result["removed"]]
     L += ["", "Held-out RMSE per joint [N·m]:", ""]
     has_cmp = "compare" in result
     head = "| joint | torque RMS | nominal | " + ("compare | " if has_cmp else "") + "diagnosed | change |"

@@ -1,10 +1,9 @@
-"""Greedy forward selection of candidate effects under a held-out acceptance rule.
+"""Stepwise selection of candidate effects over whole models, judged on held-out data.
 
-At every step each remaining candidate is fitted *together with* the effects
-already accepted (weighted least squares on the fit rows; nonlinear parameters
-by a grid and a bounded local refine, variable projection for the linear ones)
-and scored on the held-out rows. The one with the largest noise-weighted
-held-out gain is accepted by the rule (:data:`RULE`):
+Forward steps: each remaining candidate is fitted *together with* the model so far
+(weighted least squares on the fit rows; nonlinear parameters by a grid and a bounded
+local refine, variable projection for the linear ones) and scored on the held-out rows.
+The one with the largest noise-weighted held-out gain enters the model if (:data:`RULE`):
 
 (a) practical size: on one of its joints the held-out RMSE drops by at least
     min_rel_gain * current RMSE, and the torque it explains there, sqrt(RMSE_before^2 -
@@ -18,30 +17,34 @@ held-out gain is accepted by the rule (:data:`RULE`):
     size of a real effect varies along the motion, not by noise;
 (c) its parameters are physical (inertia/mass >= 0, ...) and, for friction, its joint's total
     friction torque dissipates (:mod:`.acceptance`, rule (c'));
-(d) no joint's held-out RMSE gets worse with it by more than :data:`HARM_FRACTION` of that
-    joint's practical floor of (a) (a change too small to count as a gain cannot count as a
-    loss either; the report lists every such tolerated worsening with its numbers);
 (e) its size is resolved: the 95 % HAC interval of its magnitude parameter
-    (:data:`MAGNITUDE`: the fitted change of a linear effect, the largest harmonic
-    amplitude of a ripple, the mass of a payload, the delay) excludes zero.
-    Parameters that only shape an effect (Stribeck velocity, payload centre of mass)
-    are not tested: zero is a legitimate value for them, or none at all.
+    (the fitted change of a linear effect, the largest harmonic amplitude of a ripple, the mass
+    of a payload, the delay, a link's best-resolved base parameter) excludes zero. Parameters
+    that only shape an effect (Stribeck velocity, payload centre of mass) are not tested;
+(f) it is stable over contiguous held-out blocks (:mod:`.acceptance`).
 
-(d') nor significantly worse by a HAC Diebold-Mariano test, (f) it is stable over contiguous
-    held-out blocks (:mod:`.acceptance`).
+Backward elimination after every forward step (:meth:`Selector.eliminate`): each term of the model
+is tested again with all the others refitted without it, by (a), (b) and
 
-Candidates failing (c'), (d), (d'), (e) or (f) are logged in ``steps`` with the reason; the next
-best one is considered. The final joint refit (:mod:`.findings`) checks (c'), (d), (d') and (e)
-again and drops a finding that fails them there.
+(d) no joint's held-out RMSE gets worse with it by more than that joint's practical floor of (a)
+    *and* significantly (one-sided HAC Diebold-Mariano test): a smaller or insignificant rise is a
+    change the data do not resolve (the report lists every tolerated rise with its numbers).
 
-Ambiguity: another candidate that also passes, whose fitted torque correlates
-with the best one's (|corr| >= ambiguity_corr) and over which the best one has
-no significant held-out information (encompassing p >= alpha), is
-*indistinguishable* on this data. If one has fewer parameters and the other
-reproduces it on this data (Coulomb within Stribeck; an offset within a ripple
-over a small angle range) the simpler is kept and the other listed as "also
-consistent"; otherwise the step is reported as "ambiguous: X or Y", kept as a
-nuisance term for the later steps, and not written to the parameter file.
+Rule (d) judges the model as it stands, never a step: a large correct correction (a payload that
+explains 7 N·m on the shoulder) is not refused because a joint that carries another effect not yet
+in the model (a wrist's torque offset) gets worse with it; once that effect is in, the rise is gone,
+or the term leaves. The final joint refit (:mod:`.findings`) checks (c), (c'), (d) and (e) again and
+drops a finding that fails them there.
+
+Equivalence classes: another candidate that also passes, whose fitted torque correlates with the
+best one's (|corr| >= ambiguity_corr) and over which the best one has no significant held-out
+information (encompassing p >= alpha), is *indistinguishable* on this data: the same torque on this
+motion (a payload and a mass change of the last link; links the motion does not move apart; a
+Coulomb level and an offset on a joint turning one way). If one has fewer parameters and the other
+reproduces it (Coulomb within Stribeck; a point mass within a link's inertial) the simpler one is
+written, otherwise the better one; either way the class is named in the finding and in
+``ambiguous``, with the motion that would tell its members apart. The model is never left
+uncorrected because of a tie.
 """
 from __future__ import annotations
 
@@ -51,43 +54,48 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_problem, stability_problem
-from .profile import TOP, adopt, rerank
+from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_p, stability_problem
+from .profile import TOP, adopt, polish, rerank
 from .fitting import Fit, Term, fit_candidate, refit_nl, solve, weighted_sse  # noqa: F401  (re-exported)
 from .library import NESTED, Candidate, Context
 from .signals import Options
 from .stats import dm_test, encompassing, weighted_corr
 from .uncertainty import Z95, magnitude_problem, magnitudes, uncertainty  # noqa: F401  (re-exported)
-RULE = ("greedy forward selection on held-out data: at each step every remaining candidate is fitted (with the "
-        "effects accepted so far) on the fit data and scored on the held-out data; the one with the largest "
-        "noise-weighted held-out gain is accepted if (a) on one of its joints the held-out RMSE drops by "
+RULE = ("stepwise selection over whole models on held-out data. Forward: every remaining candidate is fitted "
+        "(with the model so far) on the fit data and scored on the held-out data; the one with the largest "
+        "noise-weighted held-out gain enters if (a) on one of its joints the held-out RMSE drops by "
         ">= {rel:.0%} of itself and the torque it explains there, sqrt(RMSE_before² - RMSE_after²), is "
         ">= max({abs:g} N·m, {nf:g} x the joint's in-band noise level), "
         "(b) the one-sided Harvey-Leybourne-Newbold forecast-encompassing test (held-out residual before "
-        "regressed on the candidate's held-out prediction; Newey-West HAC variance, bandwidth >= {hac:g} s "
-        "and >= the decorrelation lag; Student-t with T/L-1 dof) gives p x K < {alpha:g}, K = number of "
-        "candidates tried in that step (Bonferroni), (c) its parameters are physical and, for friction, the joint's "
-        "total friction torque with it dissipates (mean(tau_f·qd) > 0 and >= {diss:.0%} of mean|tau_f·qd|), "
-        "(d) no joint's held-out "
-        "RMSE gets worse with it by more than {harm:g} x that joint's practical floor of (a) (the report lists "
-        "any smaller worsening it tolerates) nor significantly (one-sided HAC Diebold-Mariano p < {alpha:g}, every "
-        "joint for an arm-wide effect), (f) it is stable: it lowers the held-out loss in each of {blocks} contiguous "
-        "held-out blocks and no other passing, dissipative candidate on the same joints that is a different "
-        "explanation (|r| < {corr:g}) explains more in most blocks, and (e) the 95% HAC confidence interval of its magnitude (the fitted change of "
-        "a linear effect, a ripple's largest harmonic amplitude, a payload's mass, a delay) excludes zero; "
-        "repeat until none passes. The final joint refit of all accepted effects checks (c), (d) and (e) again and "
-        "drops an effect that fails them there. Two passing candidates are ambiguous when their held-out torques correlate with |r| >= {corr:g} "
-        "and the better one carries no significant held-out information the other lacks (encompassing "
-        "p >= {alpha:g}); a candidate with fewer parameters that the other reproduces on this data (e.g. "
-        "Coulomb within Stribeck) is preferred instead. Once an arm-wide effect with nonlinear parameters "
+        "regressed on the candidate's held-out prediction; HAC variance, bandwidth >= {hac:g} s; Student-t with "
+        "T/L-1 dof) gives p x K < {alpha:g}, K = number of candidates tried in that step (Bonferroni), (c) its "
+        "parameters are physical and, for friction, the joint's total friction torque with it dissipates "
+        "(mean(tau_f·qd) > 0 and >= {diss:.0%} of mean|tau_f·qd|), (e) the 95% HAC confidence interval of its "
+        "magnitude (the fitted change of a linear effect, a ripple's largest harmonic amplitude, a payload's mass, "
+        "a delay, a link's best-resolved base parameter) excludes zero, and (f) it is stable: it lowers the "
+        "held-out loss in each of {blocks} contiguous held-out blocks and no other passing, dissipative candidate on "
+        "the same joints that is a different explanation (|r| < {corr:g}) explains more in most blocks. Backward, "
+        "after every forward step: each term is tested again with all the others refitted without it and leaves "
+        "unless (a) and (b) (K = terms in the model) still hold and (d) it makes no joint's held-out RMSE worse by "
+        "more than {harm:g} x that joint's practical floor of (a) and significantly (one-sided HAC Diebold-Mariano "
+        "p < {alpha:g}); the search ends when no candidate enters or a model repeats. The final joint refit checks "
+        "(c), (d) and (e) again and drops an effect that fails them there. Two passing candidates are equivalent "
+        "on this data when their held-out torques correlate with |r| >= {corr:g} and the better one carries no "
+        "significant held-out information the other lacks (encompassing p >= {alpha:g}): one is written (the one "
+        "with fewer parameters that the other reproduces, e.g. Coulomb within Stribeck or a point mass within a "
+        "link, else the better one) and the class is named. Once an arm-wide effect with nonlinear parameters "
         "(payload, delay) is in the model, the best {top} joint candidates of each step are scored with those "
-        "parameters refitted around them (variable projection) and (d) is applied to the candidate's own joint; "
-        "what the refit does to the other joints is checked by the final refit.")
+        "parameters refitted around them (variable projection).")
 
+
+#: look-alike screen of the final model's equivalence classes: |corr| of two candidates' step-1 held-out torques
+SCREEN_CORR = 0.5
+DEBUG_SETTLE = False
 
 #: rule (d): a joint's held-out RMSE may rise by at most this fraction of its practical floor
-#: max(min_gain, noise_floor * noise): below it the change is not resolved by the data
-HARM_FRACTION = 0.1
+#: max(min_gain, noise_floor * noise) (below it the change is not resolved by the data), and a larger rise
+#: counts only when it is significant (HAC DM test)
+HARM_FRACTION = 1.0
 
 def rule_text(opt: Options) -> str:
     return RULE.format(top=TOP, diss=MIN_DISSIPATION, blocks=N_BLOCKS, harm=HARM_FRACTION, rel=opt.min_rel_gain,
@@ -125,11 +133,24 @@ class Trial:
 @dataclass
 class Selection:
     steps: list[dict] = field(default_factory=list)           # log of every step
-    accepted: list[Term] = field(default_factory=list)        # findings, in order of acceptance
-    nuisance: list[Term] = field(default_factory=list)        # ambiguous ones, kept out of the file
-    ambiguous: list[dict] = field(default_factory=list)
+    accepted: list[Term] = field(default_factory=list)        # the model: findings, in order of acceptance
+    #: equivalence classes: an accepted term's key -> the look-alikes the data cannot tell from it
+    #: (the term is written; the class is named in its finding and in ``ambiguous``)
+    classes: dict[str, dict] = field(default_factory=dict)
     alternatives: dict[str, list[str]] = field(default_factory=dict)   # simpler-preferred look-alikes
+    removed: list[dict] = field(default_factory=list)         # backward eliminations (with the step and why)
     weights: np.ndarray | None = None
+
+    @property
+    def ambiguous(self) -> list[dict]:
+        """The equivalence classes, in acceptance order (each says which member was written)."""
+        keys = [t.cand.key for t in self.accepted]
+        return [self.class_of(k) for k in keys if k in self.classes]
+
+    def class_of(self, key: str) -> dict | None:
+        """The equivalence class of an accepted term as it is reported (None if it has none)."""
+        c = self.classes.get(key)
+        return None if c is None else {k: v for k, v in c.items() if not k.startswith("_")}
 
 
 class Selector:
@@ -166,21 +187,14 @@ class Selector:
         return float(np.sqrt(np.mean(r * r))) if len(r) else float("nan")
 
     def trial(self, cand: Candidate, model: list[Term], pred_cur: np.ndarray, w: np.ndarray) -> Trial:
-        # link inertials already in the model that load this candidate's joints are refitted with it
-        # (their torque is no longer fixed once an effect on a joint they load enters; see repolish)
-        links = [t for t in model if hasattr(t.cand, "refine") and t.cand is not cand
-                 and set(t.cand.joints.tolist()) & set(cand.joints.tolist())]
-        J = np.arange(self.ctx.n) if links else self.joints_for(cand, model)
-        terms = [t for t in model if t.cand.joint is None or t.cand.joint in J]
-        if len(J) < self.ctx.n:                 # fixed arm-wide torques enter as a known base
-            terms = [t for t in terms if t.cand.joint is not None or not t.cand.lin_names]
+        """The candidate fitted with the model's terms that act on its joints (terms with only nonlinear
+        parameters, a payload, a link inertial, enter as the fixed torque they have). Those nonlinear
+        terms are refitted around the step's best few candidates (:func:`.profile.rerank`) and after
+        every step (:meth:`repolish`), not around every trial."""
+        J = self.joints_for(cand, model)
+        Js = set(J.tolist())
+        terms = [t for t in model if set(t.cand.joints.tolist()) & Js]
         fit = fit_candidate(cand, terms, self.e, w, self.fit_rows, J, pred_cur)
-        if links:
-            order = list(fit.terms)             # the model's terms, then the candidate's
-            for t in links:
-                k = order.index(t)
-                order[k] = Term(t.cand, refit_nl(t.cand, order[:k] + order[k + 1:], self.e, w, self.fit_rows, J))
-            fit = solve(order, self.e, w, self.fit_rows, J)
         return self.score(cand, fit, pred_cur, w, J)
 
     def score(self, cand: Candidate, fit: Fit, pred_cur: np.ndarray, w: np.ndarray, J: np.ndarray) -> "Trial":
@@ -226,19 +240,6 @@ class Selector:
         """Rule (d): how much a joint's held-out RMSE may rise [N·m] (not resolved below this)."""
         return HARM_FRACTION * float(self.floor[j])
 
-    def worse_joints(self, tr: "Trial") -> list[int]:
-        """Joints whose held-out RMSE the candidate makes worse beyond the tolerance (rule (d)).
-
-        A profiled trial (:mod:`.profile`) also moves the arm-wide terms it was refitted with; what
-        that does to the other joints is the re-estimate of a term already accepted, judged with
-        every term in place by the final refit's check, so here only the candidate's joints count."""
-        return [int(j) for j in self.harm_joints(tr)
-                if tr.rmse_after[j] > tr.rmse_before[j] + self.harm_tolerance(j)]
-
-    def harm_joints(self, tr: "Trial"):
-        """The joints rules (d) and (d') judge a trial on (all, or a profiled trial's own)."""
-        return tr.cand.joints if tr.profiled_nl is not None else range(self.ctx.n)
-
     def interval_problem(self, tr: "Trial", w: np.ndarray) -> str | None:
         """Rule (e) on the trial's fit: None when its magnitude is resolved, else why not."""
         unc = uncertainty(tr.fit, self.e, w, self.fit_rows, self.min_lag)[-1]
@@ -246,14 +247,13 @@ class Selector:
         return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
 
     def problem(self, t: "Trial", ok: list["Trial"], pred: np.ndarray, w: np.ndarray) -> str | None:
-        """Why a passing trial may not be accepted (rules (c'), (d), (d'), (f), (e)), or None."""
-        worse = self.worse_joints(t)
-        if worse:
-            return "makes the held-out RMSE worse: " + ", ".join(
-                f"{self.ctx.names[j]} {t.rmse_before[j]:.4g} → {t.rmse_after[j]:.4g} N·m" for j in worse)
+        """Why a passing trial may not enter the model (rules (c'), (f), (e)), or None.
+
+        Rules (d)/(d') (no joint worse) are not applied here: a joint that carries another effect not yet
+        in the model may get worse with a correct one (an arm-wide payload fitted while a wrist's offset is
+        still unmodelled). They judge the model that is written (:meth:`eliminate`, the final refit)."""
         rivals = [o for o in ok if self.rival(t, o) and dissipation_problem(self.ctx, o.fit, o.cand) is None]
         return (dissipation_problem(self.ctx, t.fit, t.cand)
-                or harm_problem(self, t.pred_before, t.fit.pred, self.opt.alpha, self.harm_joints(t))
                 or stability_problem(t, rivals) or self.interval_problem(t, w))
 
     def rival(self, t: "Trial", o: "Trial") -> bool:
@@ -266,13 +266,23 @@ class Selector:
         return abs(weighted_corr(t.contrib[te], o.contrib[te])) < self.opt.ambiguity_corr
 
     def run(self, progress=None, label: str = "diagnose") -> Selection:
-        opt, n = self.opt, self.ctx.n
+        """Stepwise selection over whole models (forward steps, each followed by backward elimination).
+
+        Forward: the candidate with the largest noise-weighted held-out gain that passes (a), (b), (c),
+        (c'), (e), (f) enters, refitted with the model. Look-alikes the data cannot tell from it form its
+        equivalence class: the simplest (or best) member is written and the class named. Backward: every
+        term is tested again with all the others in the model (:meth:`eliminate`); one that no longer
+        earns its place, or that makes a joint worse by more than the noise in the model as it now stands,
+        leaves (and may come back once the model has changed). A model seen before ends the search.
+        """
+        opt = self.opt
         sel = Selection()
-        model: list[Term] = []          # accepted + nuisance
+        model: list[Term] = []
         pred = np.zeros_like(self.e)
         w = self.weights(pred)
         remaining = list(self.lib)
         cache: dict[str, Trial] = {}
+        seen = {frozenset()}
         for step in range(opt.max_findings):
             self.w = w
             trials = []
@@ -289,10 +299,12 @@ class Selector:
                 if progress is not None:
                     progress.update()
             trials = rerank(self, trials, model, pred, w)
+            if step == 0:               # what each candidate alone explains: the look-alike screen of settle()
+                self.first = {t.cand.key: t.contrib[self.test_rows] for t in trials}
             K = max(1, len(trials))
             ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
             rejected = []
-            for t in sorted(ok, key=lambda t: -t.gain):     # rules (c'), (d), (d'), (e), (f), best first
+            for t in sorted(ok, key=lambda t: -t.gain):     # rules (c'), (e), (f), best first
                 why = self.problem(t, ok, pred, w)
                 if why is None:
                     break
@@ -308,32 +320,179 @@ class Selector:
                 break
             best0 = max(ok, key=lambda t: t.gain)
             best, alts = self.indistinguishable(best0, ok)
-            if best is not best0 and not alts and self.problem(best, ok, pred, w):
-                best = best0          # the simpler look-alike fails (d)/(e): keep the checked one
+            if best is not best0 and self.problem(best, ok, pred, w):
+                best, alts = best0, alts + [best]    # the simpler look-alike fails (e)/(f): keep the checked one
+                alts = [a for a in alts if a is not best0]
+            sel.accepted.append(best.term)
+            sel.alternatives[best.cand.key] = list(getattr(best, "also", []))
+            log["accepted"] = best.cand.key
+            drop = {best.cand.key}
             if alts:
-                sel.ambiguous.append(self.ambiguity_entry(best, alts))
-                sel.nuisance.append(best.term)
-                log["ambiguous"] = [best.cand.key] + [a.cand.key for a in alts]
-                drop = {best.cand.key} | {a.cand.key for a in alts}
-            else:
-                sel.accepted.append(best.term)
-                sel.alternatives[best.cand.key] = list(getattr(best, "also", []))
-                log["accepted"] = best.cand.key
-                drop = {best.cand.key}
+                sel.classes[best.cand.key] = self.class_entry(best, alts)
+                log["equivalent"] = [a.cand.key for a in alts]
+                drop |= {a.cand.key for a in alts}
             adopt(model, best)
             model.append(best.term)
             remaining = [c for c in remaining if c.key not in drop]
-            # every joint whose prediction it changed (a profiled trial moved the arm-wide terms too)
-            touched = set(range(n)) if best.profiled_nl is not None else set(best.cand.joints.tolist())
-            cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & touched)}
-            pred = best.fit.pred
-            w = self.weights(pred)
+            w = self.weights(best.fit.pred)
             self.repolish(model, w)
-            pred = self.refit(model, w).pred
-            if not remaining:
+            out = self.eliminate(model, w)
+            for t, why in out:
+                model.remove(t)
+                sel.accepted.remove(t)
+                sel.classes.pop(t.cand.key, None)
+                sel.removed.append({"step": step + 1, "candidate": t.cand.key, "reason": why})
+                remaining.append(t.cand)
+            if out:
+                log["removed"] = [t.cand.key for t, _ in out]
+            new_pred = self.refit(model, w).pred
+            # a cached single-joint trial stays valid where the model's prediction did not move
+            moved = set(np.flatnonzero(np.any(np.abs(new_pred - pred) > 1e-12 * (1 + np.abs(pred)), axis=0)).tolist())
+            cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & moved)}
+            pred = new_pred
+            w = self.weights(pred)
+            state = frozenset(t.cand.key for t in model)
+            if state in seen or not remaining:
                 break
+            seen.add(state)
+        if model:
+            self.settle(sel, model, w)
+            w = self.weights(self.refit(model, w).pred)
         sel.weights = w
         return sel
+
+    def settle(self, sel: Selection, model: list[Term], w: np.ndarray) -> None:
+        """Equivalence classes judged in the final model, not at the step a term entered.
+
+        A term that entered while another effect was still missing may have absorbed part of it (a
+        wrist link's mass with its COM shifted, where a payload and a wrist offset are the truth): once
+        the model is complete, look-alikes that were worse at that step may explain it as well. Each
+        term is refitted against the candidates whose step-1 torque resembled its own (|r| >=
+        :data:`SCREEN_CORR`), with every other term in place; those the held-out data cannot tell from
+        it join its class, and a simpler one (fewer parameters, reproduced by the term) replaces it.
+        In place: ``model`` and ``sel`` are updated together."""
+        first = getattr(self, "first", {})
+        J = np.arange(self.ctx.n)
+        for t in list(model):
+            if t not in model or t.cand.key not in first:
+                continue
+            others = [x for x in model if x is not t]
+            base = self.refit(others, w).pred if others else np.zeros_like(self.e)
+            in_model = {x.cand.key for x in model}
+            screen = [c for c in self.lib if c.key not in in_model and c.key in first
+                      and set(c.joints.tolist()) & set(t.cand.joints.tolist())
+                      and abs(weighted_corr(first[c.key], first[t.cand.key])) >= SCREEN_CORR]
+            if not screen:
+                continue
+            me = self.final_trial(t.cand, others, base, w)
+            alike = []
+            for c in screen:
+                tr = self.final_trial(c, others, base, w)
+                if DEBUG_SETTLE:
+                    te = self.test_rows
+                    print("settle", t.cand.key, "vs", c.key, tr.physical, tr.floor_ok,
+                          abs(weighted_corr(me.contrib[te], tr.contrib[te])), self.better_p(me, tr), self.better_p(tr, me), me.gain, tr.gain)
+                if not (tr.physical and tr.floor_ok) or self.contains(tr, me):   # a richer form of it: "also"
+                    continue
+                te = self.test_rows
+                corr = abs(weighted_corr(me.contrib[te], tr.contrib[te]))
+                if corr < self.opt.ambiguity_corr:
+                    continue
+                if self.better_p(me, tr) >= self.opt.alpha and self.better_p(tr, me) >= self.opt.alpha:
+                    tr.corr, tr.p_vs_best = corr, self.better_p(me, tr)
+                    alike.append(tr)
+            if not alike:
+                continue
+            simpler = [a for a in alike if a.cand.n_params < me.cand.n_params and self.contains(me, a)
+                       and self.interval_problem(a, w) is None]
+            keep = min(simpler, key=lambda a: (a.cand.n_params, -a.gain)) if simpler else me
+            members = [x for x in [me] + alike if x is not keep]
+            if keep is not me:                  # the simpler member is written in its place
+                k = model.index(t)
+                model[k] = keep.term
+                sel.accepted[sel.accepted.index(t)] = keep.term
+                old = sel.classes.pop(t.cand.key, None)
+                sel.alternatives[keep.cand.key] = sel.alternatives.pop(t.cand.key, [])
+                if old:                         # members found at its step stay members
+                    known = {x.cand.key for x in members}
+                    members += [m for m in old.get("_trials", []) if m.cand.key not in known | {keep.cand.key}]
+            prev = sel.classes.get(keep.cand.key)
+            if prev:
+                known = {x.cand.key for x in members}
+                members += [m for m in prev.get("_trials", []) if m.cand.key not in known]
+            sel.classes[keep.cand.key] = self.class_entry(keep, members)
+        self.repolish(model, w)
+
+    def final_trial(self, cand: Candidate, others: list[Term], base: np.ndarray, w: np.ndarray) -> Trial:
+        """A candidate fitted into a finished model: its trial, then its nonlinear parameters refined with
+        every other term refitted around them (a payload's trial fits it on what the others leave, and the
+        others were fitted without it), scored against the model without it on all joints."""
+        tr = self.trial(cand, others, base, w)
+        if not cand.nl_names:
+            return tr
+        J = np.arange(self.ctx.n)
+        terms = polish(others + [Term(cand, tr.term.nl)], self.e, w, self.fit_rows, J, only=[len(others)])
+        return self.score(cand, solve(terms, self.e, w, self.fit_rows, J), base, w, J)
+
+    def eliminate(self, model: list[Term], w: np.ndarray) -> list[tuple[Term, str]]:
+        """Backward elimination: the terms that no longer earn their place in the model, with why.
+
+        Each term is tested with every other term refitted without it: it stays if (a) it still explains a
+        practical amount on one of its joints, (b) the encompassing test of the model's held-out residual
+        without it on its held-out torque gives p x K < alpha (K = terms tested), and (d) it makes no
+        joint's held-out RMSE worse by more than that joint's practical floor *and* significantly (HAC DM
+        test). The weakest failing term leaves, the rest are tested again."""
+        out: list[tuple[Term, str]] = []
+        terms = list(model)
+        J = np.arange(self.ctx.n)
+        while len(terms) > 1:
+            full = solve(terms, self.e, w, self.fit_rows, J)
+            K = len(terms)
+            fails = []
+            for k, t in enumerate(terms):
+                wo = solve(terms[:k] + terms[k + 1:], self.e, w, self.fit_rows, J)
+                why = self.earns_place(t, full, wo, w, K)
+                if why is not None:
+                    own = t.cand.joints
+                    size = sum(self.rmse(wo.pred, j) ** 2 - self.rmse(full.pred, j) ** 2 for j in own)
+                    fails.append((size, k, why))
+            if not fails:
+                break
+            _, k, why = min(fails)
+            out.append((terms.pop(k), why))
+        return out
+
+    def earns_place(self, t: Term, full: Fit, wo: Fit, w: np.ndarray, K: int) -> str | None:
+        """Rules (a), (b) and (d) for one term of a model: None if it stays, else why it leaves."""
+        te, names = self.test_rows, self.ctx.names
+        own = t.cand.joints
+        if not any(self.practical(self.rmse(wo.pred, j), self.rmse(full.pred, j), j) for j in own):
+            return ("with the later effects in the model it no longer explains a practical amount on "
+                    + ", ".join(f"{names[j]} ({self.rmse(wo.pred, j):.4g} → {self.rmse(full.pred, j):.4g} N·m)"
+                                for j in own))
+        r0 = (self.e - wo.pred)[te][:, own]
+        r1 = (self.e - full.pred)[te][:, own]
+        p = encompassing(r0, r1, w[own], self.min_lag)[2]
+        if not p * K < self.opt.alpha:
+            return (f"with the later effects in the model its held-out contribution is no longer significant "
+                    f"(encompassing p x {K} = {min(1.0, p * K):.2g})")
+        worse = self.harm(wo.pred, full.pred)
+        if worse:
+            return "in the model as it stands it makes the held-out fit worse: " + ", ".join(worse)
+        return None
+
+    def harm(self, pred_wo: np.ndarray, pred_with: np.ndarray) -> list[str]:
+        """Rule (d): joints whose held-out RMSE rises by more than their practical floor and significantly
+        (one-sided HAC Diebold-Mariano p < alpha): a smaller or insignificant rise is not resolved."""
+        out = []
+        for j in range(self.ctx.n):
+            b, a = self.rmse(pred_wo, j), self.rmse(pred_with, j)
+            if a > b + self.harm_tolerance(j):
+                p = harm_p(self.e, pred_wo, pred_with, self.test_rows, j, self.min_lag)
+                if p < self.opt.alpha:
+                    out.append(f"{self.ctx.names[j]} {b:.4g} → {a:.4g} N·m (by more than its floor "
+                               f"{self.harm_tolerance(j):.2g} N·m, DM p = {p:.2g})")
+        return out
 
     def repolish(self, model: list[Term], w: np.ndarray) -> None:
         """Refit the terms with their own nonlinear fit (link inertials) with everything accepted since.
@@ -404,18 +563,23 @@ class Selector:
         res = y - A @ np.linalg.lstsq(A, y, rcond=None)[0]
         return float(res @ res) <= 0.01 * float(y @ y)
 
-    def ambiguity_entry(self, best: Trial, alts: list[Trial]) -> dict:
+    def class_entry(self, best: Trial, alts: list[Trial]) -> dict:
+        """An equivalence class: the written member ``best`` and the look-alikes the held-out data cannot
+        tell from it (same torque on this motion, neither significantly better)."""
         from .report import separating_motion
         names = self.ctx.names
         items = []
         for t in [best] + alts:
             own = t.cand.joints
-            items.append({"effect": t.cand.effect, "joint": t.cand.joint_name,
+            items.append({"effect": t.cand.effect, "joint": t.cand.joint_name, "key": t.cand.key,
                           "parameters": t.fit.term_params(len(t.fit.terms) - 1),
                           "rmse_after": {names[j]: t.rmse_after[j] for j in own}})
         own = best.cand.joints
         return {"effects": [i["effect"] for i in items], "joint": best.cand.joint_name,
-                "text": "ambiguous: " + " or ".join(_what(t.cand) for t in [best] + alts),
+                "written_as": best.cand.key, "_trials": alts,
+                "text": (f"ambiguous: {_what(best.cand)} or equally "
+                         + " or ".join(_what(t.cand) for t in alts)
+                         + f" (the same torque on this motion; written as {_what(best.cand)})"),
                 "candidates": items,
                 "rmse_before": {names[j]: best.rmse_before[j] for j in own},
                 "correlation": [getattr(a, "corr", None) for a in alts],

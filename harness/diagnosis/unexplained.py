@@ -336,7 +336,7 @@ def summary(result: dict) -> str:
         what = ", ".join(short_text(c) for c in u["structure"][:2]) or "no pattern the tool can state"
         amb = [a["text"] for a in result.get("ambiguous", []) if a.get("joint") in (j, None)]
         if amb:
-            what += f" ({'; '.join(amb)}: not written to the parameter file)"
+            what += f" ({'; '.join(amb)})"
         parts.append(f"{j}: {u['fraction']:.0%} of the residual power unexplained, {u['rmse']:.2g} N·m held-out "
                      f"RMSE ({u['ratio_to_noise']:.0f} x the noise), {what}")
     return (f"{found}, but {len(above)} joint(s) stay well above the noise (held-out RMSE >= {ABOVE_NOISE:g} x "

@@ -1,0 +1,244 @@
+"""Whole-arm rigid-body identification: every link's 10 inertial parameters at once, physically.
+
+The joint torques are linear in the inertial parameters of all bodies (Atkeson, An & Hollerbach
+1986), tau = Y(q, qd, qdd) pi, pi = (pi_1, ..., pi_n). On a given motion only the *base parameters*
+act (Gautier & Khalil 1990: the identifiable combinations, here the right singular vectors of the
+weighted regressor with non-negligible singular values); the others are fixed by the prior.
+The estimate is the one of the UR10e's authors (Mamedov & Mikhel 2020) and of Gaz et al. 2019,
+built from the user's own recordings:
+
+* **physical for every link**: each pi_k in the log-Cholesky parametrisation of its pseudo-inertia
+  (Rucker & Wensing 2022): mass > 0, inertia positive definite, triangle inequalities;
+* **regularised toward the URDF** where the data say nothing: the prior of :mod:`.inertial`
+  (sigma = PRIOR x the link's mass, first-moment and inertia scales), i.e. a MAP estimate;
+* **COM inside a box around each link** (:mod:`.inertial`'s box).
+
+It is one candidate of the diagnosis (``link_inertial:arm``), competing with the single links
+(parsimony prefers one link when one link explains it: a single link is a special case of the
+whole arm), and the rigid-body part of ``identify --rigid-body``. A finding writes one
+``link_inertial`` entry per link whose inertial moved.
+"""
+from __future__ import annotations
+
+import numpy as np
+from cobot_observer_core import inertials as li
+from scipy.optimize import least_squares
+
+from .inertial import IDENTIFIABLE, LinkInertial, body_Y, resolved_change
+from .library import Candidate
+
+#: a link whose fitted inertial differs from its nominal one by less than this (relative, in the
+#: prior's scaled units) is not written to the parameter file
+UNCHANGED = 1e-6
+
+
+class ArmInertials(Candidate):
+    """link_inertial on every link at once (``joint`` None): 10 log-Cholesky parameters per link."""
+
+    def __post_init__(self):
+        ctx = self.ctx
+        links = [LinkInertial(self.effect, j, ctx) for j in range(ctx.n)]
+        self.links = [k for k in links if k.valid]
+        self.idx = np.array([k.joint for k in self.links], dtype=int)
+        self.nl_names = [f"theta{k.joint}_{i}" for k in self.links for i in range(10)]
+        self.nl_bounds = [(-60.0, 60.0)] * len(self.nl_names)
+        self.pi0 = np.concatenate([k.pi0 for k in self.links])
+        self.theta0 = np.concatenate([k.theta0 for k in self.links])
+        self.scale = np.concatenate([k.scale for k in self.links])
+
+    @classmethod
+    def applies(cls, ctx) -> bool:
+        return ctx.n >= 2
+
+    fits_all_joints = True
+
+    @property
+    def valid(self) -> bool:
+        return len(self.links) >= 2
+
+    def label(self) -> str:
+        return "the rigid-body parameters of every link"
+
+    def Y(self) -> np.ndarray:
+        """(N, n, 10 L): every valid link's regressor columns side by side."""
+        Yb = body_Y(self.ctx)[:, :, self.idx, :]
+        return Yb.reshape(Yb.shape[0], Yb.shape[1], -1)
+
+    def pi(self, theta) -> np.ndarray:
+        t = np.asarray(theta, float).reshape(-1, 10)
+        return np.concatenate([li.dynamic_params(*li.inertial_of_theta(x)) for x in t])
+
+    def design(self, nl):
+        key = tuple(np.round(nl, 12))
+        if key not in self._cache:
+            if len(self._cache) > 16:
+                self._cache.clear()
+            self._cache[key] = self.Y() @ (self.pi(nl) - self.pi0)
+        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+
+    # -- parameters: flat keys "<joint>.mass", "<joint>.com", "<joint>.inertia" -------------------------
+    def _split(self, nl) -> list[tuple[LinkInertial, tuple]]:
+        t = np.asarray(nl, float).reshape(-1, 10)
+        return [(k, li.inertial_of_theta(x)) for k, x in zip(self.links, t)]
+
+    def parameters(self, lin, nl):
+        out = {}
+        for k, (m, c, I) in self._split(nl):
+            out[f"{k.joint_name}.mass"] = m
+            out[f"{k.joint_name}.com"] = c.tolist()
+            out[f"{k.joint_name}.inertia"] = li.inertia_six(I)
+        return out
+
+    def existing(self):
+        out = {}
+        for k in self.links:
+            for key, v in k.existing().items():
+                out[f"{k.joint_name}.{key}"] = v
+        return out
+
+    def entries(self, p: dict) -> list[tuple[str, dict]]:
+        """(joint name, link_inertial parameters) of every link whose inertial moved: what is written."""
+        out = []
+        for k in self.links:
+            j = k.joint_name
+            m, c, I6 = p[f"{j}.mass"], p[f"{j}.com"], p[f"{j}.inertia"]
+            d = (li.dynamic_params(m, c, li.inertia_matrix(I6)) - k.pi0) / k.scale
+            if np.max(np.abs(d)) > UNCHANGED:
+                out.append((j, {"mass": m, "com": list(c), "inertia": list(I6)}))
+        return out
+
+    def physical(self, p):
+        return all(li.physical_problem(p[f"{k.joint_name}.mass"], p[f"{k.joint_name}.com"],
+                                       li.inertia_matrix(p[f"{k.joint_name}.inertia"])) is None for k in self.links)
+
+    def derived(self, p: dict, cov=None) -> dict:
+        per = {}
+        for k in self.links:
+            j = k.joint_name
+            d = k.derived({"mass": p[f"{j}.mass"], "com": p[f"{j}.com"]})
+            per[j] = {"link": d["link"], "nominal_mass": d["nominal_mass"],
+                      "change_mass": p[f"{j}.mass"] - k.m0, "change_com": d["change_com"]}
+            if cov is not None:
+                per[j]["resolved"] = resolved_change(k, p, *cov, prefix=f"{j}.")
+        return {"links": per}
+
+    def variable(self):
+        G = self.ctx.G
+        k = int(np.argmax(np.std(G, axis=0)))
+        return f"nominal gravity torque G[{self.ctx.names[k]}] [N·m]", G[:, k]
+
+    # -- the fit -------------------------------------------------------------------------------------
+    def refine(self, r: np.ndarray, w: np.ndarray, rows, J, project=None) -> np.ndarray:
+        """MAP estimate of every link's theta for the residual r (fit rows, joints J), weights w (J,)."""
+        P = len(self.pi0)
+        Y = (self.Y()[rows][:, J, :] * w[None, :, None]).reshape(-1, P)
+        y = (r * w[None, :]).reshape(-1)
+        if project is not None:
+            Y, y = project(Y), project(y)
+        A = Y.T @ Y + np.diag(1.0 / self.scale ** 2)        # the prior toward the nominal links
+        b = Y.T @ y
+        d_lin = np.linalg.solve(A, b)                        # the unconstrained MAP change
+        theta, inside = self._theta_of_pi(self.pi0 + d_lin)
+        if inside:
+            self._cache["last"] = theta
+            return theta
+        R = np.linalg.cholesky(A).T
+        z = np.linalg.solve(R.T, b)
+        lo_c = np.concatenate([k.box[0] for k in self.links])
+        hi_c = np.concatenate([k.box[1] for k in self.links])
+        L = np.array([k.L for k in self.links])
+        kbox = 10.0 * np.sqrt(np.trace(A) / P) / np.repeat(L, 3)
+        cidx = np.concatenate([10 * i + np.arange(7, 10) for i in range(len(self.links))])
+
+        def resid(theta):
+            c = theta[cidx]
+            out = np.maximum(np.maximum(lo_c - c, c - hi_c), 0.0)
+            return np.concatenate([R @ (self._pi_jac(theta)[0] - self.pi0) - z, kbox * out])
+
+        def jac(theta):
+            c = theta[cidx]
+            out = np.maximum(lo_c - c, c - hi_c)
+            Jb = np.zeros((len(cidx), P))
+            Jb[np.arange(len(cidx)), cidx] = kbox * (out > 0) * np.where(c > hi_c, 1.0, -1.0)
+            return np.vstack([R @ self._pi_jac(theta)[1], Jb])
+        lo = np.concatenate([k.theta0 - np.r_[2.3, 5, 5, 5, [2 * k.L] * 3, [2 * k.L] * 3] for k in self.links])
+        hi = np.concatenate([k.theta0 + np.r_[2.3, 5, 5, 5, [2 * k.L] * 3, [2 * k.L] * 3] for k in self.links])
+        starts = [self._cache.get("last", self.theta0), theta]
+        best, cost = self.theta0, np.inf
+        for x0 in starts:
+            x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+            res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=80, x_scale="jac")
+            if res.cost < cost:
+                best, cost = res.x, res.cost
+        self._cache["last"] = best
+        return best
+
+    def _theta_of_pi(self, pi: np.ndarray) -> tuple[np.ndarray, bool]:
+        """log-Cholesky theta of the links' parameters, and whether every link is physical and in its box
+        (else theta is the nominal one where a link is not physical)."""
+        out, inside = [], True
+        for k, x in zip(self.links, pi.reshape(-1, 10)):
+            ok = x[0] > 0
+            if ok:
+                m, c, I = li.from_dynamic_params(x)
+                ok = li.physical_problem(m, c, I) is None
+            if ok:
+                out.append(li.theta_of(m, c, I))
+                inside &= bool(np.all((c >= k.box[0]) & (c <= k.box[1])))
+            else:
+                out.append(k.theta0)
+                inside = False
+        return np.concatenate(out), inside
+
+    def _pi_jac(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = theta.reshape(-1, 10)
+        parts = [li.pi_and_jacobian(x) for x in t]
+        P = 10 * len(t)
+        D = np.zeros((P, P))
+        for i, (_, d) in enumerate(parts):
+            D[10 * i:10 * i + 10, 10 * i:10 * i + 10] = d
+        return np.concatenate([p for p, _ in parts]), D
+
+    def base_directions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Identifiable directions (rows, in the prior's scaled units) of the whole-arm regressor on the fit
+        rows, and their singular values (Gautier & Khalil's base parameters, by SVD)."""
+        rows = self.ctx.ds.fit_rows
+        Y = (self.Y()[rows] * self.scale).reshape(-1, len(self.pi0))
+        _, s, Vt = np.linalg.svd(Y, full_matrices=False)
+        keep = s > IDENTIFIABLE * s[0]
+        return Vt[keep], s[keep]
+
+    def magnitudes(self, p: dict, unc: dict) -> list[tuple[str, float, float]]:
+        """Rule (e): the best-resolved base parameter of the change (identifiable direction, std)."""
+        cov = unc.get("_cov")
+        if cov is None:
+            return [("base parameter", 0.0, float("nan"))]
+        keys, C, v0 = cov
+        U, _ = self.base_directions()
+        pi_of = lambda v: self._pi_of_flat(keys, v)
+        d = (pi_of(v0) - self.pi0) / self.scale
+        G = np.zeros((len(self.pi0), len(v0)))
+        for i in range(len(v0)):
+            h = 1e-7 * max(abs(v0[i]), 1e-3)
+            x = v0.copy()
+            x[i] += h
+            G[:, i] = (pi_of(x) - pi_of(v0)) / h
+        G /= self.scale[:, None]
+        out = []
+        for k, u in enumerate(U):
+            g = u @ G
+            out.append((f"base parameter {k + 1} of the arm", float(abs(u @ d)), float(np.sqrt(max(g @ C @ g, 0.0)))))
+        out = [m for m in out if m[2] > 0]
+        return [max(out, key=lambda m: m[1] / m[2])] if out else [("base parameter", 0.0, float("nan"))]
+
+    def _pi_of_flat(self, keys: list[str], v: np.ndarray) -> np.ndarray:
+        """The links' pinocchio parameters from a flat parameter vector (uncertainty's key order)."""
+        val = dict(zip(keys, v))
+        out = []
+        for k in self.links:
+            j = k.joint_name
+            m = val[f"{j}.mass"]
+            c = np.array([val[f"{j}.com[{i}]"] for i in range(3)])
+            I6 = [val[f"{j}.inertia[{i}]"] for i in range(6)]
+            out.append(li.dynamic_params(m, c, li.inertia_matrix(I6)))
+        return np.concatenate(out)
