@@ -170,3 +170,36 @@ def pi_and_jacobian(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dJ = dU @ U.T
         D[:, i] = _pi_of_J(dJ + dJ.T)
     return _pi_of_J(J), D
+
+
+def _pi_of_J_batch(J: np.ndarray) -> np.ndarray:
+    """:func:`_pi_of_J` of a stack of pseudo-inertias (..., 4, 4) -> (..., 10)."""
+    S = J[..., :3, :3]
+    tr = S[..., 0, 0] + S[..., 1, 1] + S[..., 2, 2]
+    return np.stack([J[..., 3, 3], J[..., 0, 3], J[..., 1, 3], J[..., 2, 3],
+                     tr - S[..., 0, 0], -S[..., 0, 1], tr - S[..., 1, 1], -S[..., 0, 2], -S[..., 1, 2],
+                     tr - S[..., 2, 2]], axis=-1)
+
+
+def pi_and_jacobian_batch(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pi_and_jacobian` of L links at once: theta (L, 10) -> pi (L, 10), d(pi)/d(theta) (L, 10, 10)."""
+    t = np.asarray(theta, float)
+    L = len(t)
+    ea = np.exp(t[:, 0])
+    U = np.zeros((L, 4, 4))
+    U[:, 0, 0], U[:, 1, 1], U[:, 2, 2] = np.exp(t[:, 1]), np.exp(t[:, 2]), np.exp(t[:, 3])
+    U[:, 0, 1], U[:, 1, 2], U[:, 0, 2] = t[:, 4], t[:, 5], t[:, 6]
+    U[:, 0, 3], U[:, 1, 3], U[:, 2, 3] = t[:, 7], t[:, 8], t[:, 9]
+    U[:, 3, 3] = 1.0
+    U *= ea[:, None, None]
+    J = U @ np.swapaxes(U, 1, 2)
+    D = np.empty((L, 10, 10))
+    D[:, :, 0] = _pi_of_J_batch(2.0 * J)
+    for i, (r, c, ex) in enumerate(_ENTRY, start=1):
+        # dU has one entry: dJ = dU U^T + U dU^T, i.e. the outer product of that entry's value with U's row c
+        v = U[:, r, c] if ex else U[:, 3, 3]
+        dJ = np.zeros((L, 4, 4))
+        dJ[:, r, :] = v[:, None] * U[:, :, c]
+        dJ = dJ + np.swapaxes(dJ, 1, 2)
+        D[:, :, i] = _pi_of_J_batch(dJ)
+    return _pi_of_J_batch(J), D

@@ -16,6 +16,9 @@ from .fitting import Term, fit_candidate, solve, weighted_sse
 
 #: how many of a step's best-ranked trials are profiled (the rest keep their plain score)
 TOP = 6
+#: terms with more nonlinear parameters than this (the whole arm's 10 per link) are not refitted around
+#: each profiled trial, only after every step (Selector.repolish): one such refit costs a whole step
+MAX_PROFILED = 10
 
 
 def arm_nonlinear(terms: list[Term]) -> list[int]:
@@ -23,7 +26,8 @@ def arm_nonlinear(terms: list[Term]) -> list[int]:
     inertials): a fixed torque in a trial, refitted around the best few (their torque is no longer right
     once an effect on a joint they load enters)."""
     return [k for k, t in enumerate(terms)
-            if t.cand.nl_names and not t.cand.lin_names and len(t.cand.joints) > 1]
+            if t.cand.nl_names and not t.cand.lin_names and len(t.cand.joints) > 1
+            and len(t.cand.nl_names) <= MAX_PROFILED]
 
 
 def varpro(terms: list[Term], k: int, e, w, rows, J) -> np.ndarray:
@@ -60,7 +64,8 @@ def polish(terms: list[Term], e, w, rows, J, only: list[int] | None = None) -> l
         others = terms[:k] + terms[k + 1:]
         base = solve(terms, e, w, rows, J)
         tries = [fit_candidate(t.cand, others, e, w, rows, J)]
-        if not t.cand.lin_names:          # an nl-only term (payload, delay): also the joint refine
+        if not t.cand.lin_names and not hasattr(t.cand, "refine"):   # payload, delay: also the joint refine
+            # (a link inertial's own refine is already a variable projection of the linear terms)
             nl = varpro(terms, k, e, w, rows, J)
             tries.append(solve(others + [Term(t.cand, nl)], e, w, rows, J))
         best = min((f for f in tries if f.physical()), key=lambda f: weighted_sse(f, e, w, rows), default=None)

@@ -60,9 +60,11 @@ class ArmInertials(Candidate):
         return "the rigid-body parameters of every link"
 
     def Y(self) -> np.ndarray:
-        """(N, n, 10 L): every valid link's regressor columns side by side."""
-        Yb = body_Y(self.ctx)[:, :, self.idx, :]
-        return Yb.reshape(Yb.shape[0], Yb.shape[1], -1)
+        """(N, n, 10 L): every valid link's regressor columns side by side (computed once)."""
+        if getattr(self, "_Y", None) is None:
+            Yb = body_Y(self.ctx)[:, :, self.idx, :]
+            self._Y = Yb.reshape(Yb.shape[0], Yb.shape[1], -1)
+        return self._Y
 
     def pi(self, theta) -> np.ndarray:
         t = np.asarray(theta, float).reshape(-1, 10)
@@ -191,13 +193,13 @@ class ArmInertials(Candidate):
         return np.concatenate(out), inside
 
     def _pi_jac(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every link's pi and the block-diagonal d(pi)/d(theta)."""
         t = theta.reshape(-1, 10)
-        parts = [li.pi_and_jacobian(x) for x in t]
-        P = 10 * len(t)
-        D = np.zeros((P, P))
-        for i, (_, d) in enumerate(parts):
-            D[10 * i:10 * i + 10, 10 * i:10 * i + 10] = d
-        return np.concatenate([p for p, _ in parts]), D
+        p, d = li.pi_and_jacobian_batch(t)
+        L = len(t)
+        D = np.zeros((L, 10, L, 10))
+        D[np.arange(L), :, np.arange(L), :] = d
+        return p.reshape(-1), D.reshape(10 * L, 10 * L)
 
     def base_directions(self) -> tuple[np.ndarray, np.ndarray]:
         """Identifiable directions (rows, in the prior's scaled units) of the whole-arm regressor on the fit

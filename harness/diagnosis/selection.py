@@ -89,8 +89,9 @@ RULE = ("stepwise selection over whole models on held-out data. Forward: every r
 
 
 #: look-alike screen of the final model's equivalence classes: |corr| of two candidates' step-1 held-out torques
-SCREEN_CORR = 0.5
-DEBUG_SETTLE = False
+SCREEN_CORR = 0.7
+#: ... and their step-1 gains within this factor of each other (look-alikes explain about as much)
+SCREEN_GAIN = 0.5
 
 #: rule (d): a joint's held-out RMSE may rise by at most this fraction of its practical floor
 #: max(min_gain, noise_floor * noise) (below it the change is not resolved by the data), and a larger rise
@@ -301,6 +302,7 @@ class Selector:
             trials = rerank(self, trials, model, pred, w)
             if step == 0:               # what each candidate alone explains: the look-alike screen of settle()
                 self.first = {t.cand.key: t.contrib[self.test_rows] for t in trials}
+                self.first_gain = {t.cand.key: t.gain for t in trials}
             K = max(1, len(trials))
             ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
             rejected = []
@@ -379,20 +381,19 @@ class Selector:
             others = [x for x in model if x is not t]
             base = self.refit(others, w).pred if others else np.zeros_like(self.e)
             in_model = {x.cand.key for x in model}
+            g = self.first_gain.get(t.cand.key, 0.0)
             screen = [c for c in self.lib if c.key not in in_model and c.key in first
                       and set(c.joints.tolist()) & set(t.cand.joints.tolist())
-                      and abs(weighted_corr(first[c.key], first[t.cand.key])) >= SCREEN_CORR]
+                      and abs(weighted_corr(first[c.key], first[t.cand.key])) >= SCREEN_CORR
+                      and SCREEN_GAIN * g <= self.first_gain[c.key] <= g / SCREEN_GAIN
+                      and not richer_form(t.cand, c)]     # a richer form of its own law is no class member
             if not screen:
                 continue
             me = self.final_trial(t.cand, others, base, w)
             alike = []
             for c in screen:
                 tr = self.final_trial(c, others, base, w)
-                if DEBUG_SETTLE:
-                    te = self.test_rows
-                    print("settle", t.cand.key, "vs", c.key, tr.physical, tr.floor_ok,
-                          abs(weighted_corr(me.contrib[te], tr.contrib[te])), self.better_p(me, tr), self.better_p(tr, me), me.gain, tr.gain)
-                if not (tr.physical and tr.floor_ok) or self.contains(tr, me):   # a richer form of it: "also"
+                if not (tr.physical and tr.floor_ok):
                     continue
                 te = self.test_rows
                 corr = abs(weighted_corr(me.contrib[te], tr.contrib[te]))
@@ -415,7 +416,8 @@ class Selector:
                 sel.alternatives[keep.cand.key] = sel.alternatives.pop(t.cand.key, [])
                 if old:                         # members found at its step stay members
                     known = {x.cand.key for x in members}
-                    members += [m for m in old.get("_trials", []) if m.cand.key not in known | {keep.cand.key}]
+                    members += [m for m in old.get("_trials", []) if m.cand.key not in known | {keep.cand.key}
+                                and not richer_form(keep.cand, m.cand)]
             prev = sel.classes.get(keep.cand.key)
             if prev:
                 known = {x.cand.key for x in members}
@@ -529,12 +531,16 @@ class Selector:
             if self.contains(best, t):           # t is simpler and explains it as well: take t
                 rest = [x for x in ok if x is not t]
                 best2, alts2 = self.indistinguishable(t, rest)
-                if best2 is t:
-                    t.also = sorted(set(getattr(t, "also", [])) | {best.cand.key})
+                if best2 is t and richer_form(t.cand, best.cand):
+                    t.also = sorted(set(getattr(t, "also", [])) | {best.cand.key})   # a richer form of its law
+                    alts2 = [a for a in alts2 if a is not best]
+                elif best not in alts2 and best is not best2:
+                    alts2 = alts2 + [best]       # other physics with the same torque: a member of its class
                 return best2, alts2
-        simpler = [t for t in alts if self.contains(t, best)]
-        best.also = sorted(set(getattr(best, "also", [])) | {t.cand.key for t in simpler})
-        return best, [t for t in alts if t not in simpler]
+        # richer look-alikes: a richer form of the same law is "also consistent", other physics a class member
+        richer = [t for t in alts if self.contains(t, best) and richer_form(best.cand, t.cand)]
+        best.also = sorted(set(getattr(best, "also", [])) | {t.cand.key for t in richer})
+        return best, [t for t in alts if t not in richer]
 
     def better_p(self, best: Trial, other: Trial) -> float:
         """p value of 'best carries held-out information that other lacks' (encompassing test)."""
@@ -585,6 +591,16 @@ class Selector:
                 "correlation": [getattr(a, "corr", None) for a in alts],
                 "p_best_better": [getattr(a, "p_vs_best", None) for a in alts],
                 "separating_motion": separating_motion(best.cand, [a.cand for a in alts])}
+
+
+def richer_form(simple: Candidate, rich: Candidate) -> bool:
+    """Is ``rich`` a richer form of the same law as ``simple`` (not other physics with the same torque)?
+    A registry limiting case (Coulomb within Stribeck), or the whole arm's rigid-body fit, which holds any
+    one link's inertial and a payload. Such a look-alike is "also consistent", not an equivalence class."""
+    if (simple.effect, rich.effect) in NESTED:
+        return True
+    return (rich.joint is None and rich.effect == "link_inertial"
+            and simple.effect in ("link_inertial", "payload"))
 
 
 def _what(cand: Candidate) -> str:
