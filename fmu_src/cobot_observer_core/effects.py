@@ -698,8 +698,16 @@ def _link_finding(p, d, fmt):
     if "links" in d:                               # the whole arm at once (rigid-body identification)
         moved = [x for x in d["links"].values() if "resolved" in x
                  and (x["resolved"]["mass"]["resolved"] or x["resolved"]["first_moment"]["resolved"])]
-        body = "; ".join(_resolved_text(x["resolved"], fmt) for x in moved) or "no single link's change resolved"
-        return f"rigid-body parameters of the arm (every link at once, base parameters): {body}"
+        per = "; ".join(_resolved_text(x["resolved"], fmt) for x in moved)
+        bp = d.get("base_parameters")
+        base = ""
+        if bp:
+            top = bp["resolved"][:3]
+            base = (f"{len(bp['resolved'])} of the {bp['count']} base parameters the motion excites changed"
+                    + (": " + "; ".join(f"{b['expression']} {b['change']:+.3g} ± {1.96 * b['std']:.2g} {b['unit']}"
+                                        for b in top) if top else ""))
+        body = "; ".join(x for x in (base, per and f"of single links, {per}") if x) or "no change resolved"
+        return f"rigid-body parameters of the arm (every link at once): {body}"
     if "resolved" in d:
         return f"link inertial of {_resolved_text(d['resolved'], fmt)}"
     dc = d.get("change_com", [NAN] * 3)
@@ -709,6 +717,10 @@ def _link_finding(p, d, fmt):
 
 
 def _link_parameters(p, unc, fmt, pm):
+    if "mass" not in p:                            # the whole arm: "<joint>.mass", "<joint>.com", ...
+        joints = [k[:-5] for k in p if k.endswith(".mass")]
+        return "; ".join(f"{j}: mass = {fmt(p[j + '.mass'])} ± {fmt(unc.get(j + '.mass', NAN))} kg, com = ("
+                         + ", ".join(fmt(x) for x in p[j + ".com"]) + ") m" for j in joints)
     inertia = p.get("inertia")
     return (f"{pm('mass')}, com = ({', '.join(fmt(x) for x in p['com'])}) m"
             + (f", inertia about the COM = ({', '.join(fmt(x) for x in inertia)}) kg·m²" if inertia else ""))

@@ -32,6 +32,17 @@ def _cmd_identify(a) -> int:
         raise UserError("identify needs --urdf (or --plant-proof)")
     if not a.recordings:
         raise UserError("identify needs at least one RECORDING (CSV: time,q[1..n],qd[1..n],tau[1..n])")
+    if a.rigid_body:
+        from ..identify.rigid_body import identify_rigid_body
+        s = identify_rigid_body(a.urdf, a.params, a.recordings, a.out, validate=a.validate or (),
+                                plot=not a.no_plot, command=command, force=a.force)
+        b = s["base_parameters"]
+        print(f"base parameters: {b['count']} of {b['of']} inertial parameters excited by the motion")
+        print("held-out RMSE [N·m] nominal -> identified: " + ", ".join(
+            f"{j} {s['rmse_held_out']['nominal'][j]:.3g} -> {s['rmse_held_out']['identified'][j]:.3g}"
+            for j in s["joints"]))
+        print(f"wrote {a.out}/params.json, summary.json, report.md" + ("" if a.no_plot else ", rigid_body.png"))
+        return 0
     from ..identify.pipeline import identify
     s = identify(a.urdf, a.params, a.recordings, a.out, settings=_settings(a), active=a.model,
                  plot=not a.no_plot, reference=a.compare, command=command, validate=a.validate or (),
@@ -70,6 +81,9 @@ def register(sub) -> None:
     p.add_argument("--params", help="parameter file: rotor inertia, payload, measurement effects "
                                     "used for the model torque; the output keeps its other entries")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--rigid-body", action="store_true",
+                   help="identify every link's inertial (physical, regularised toward the URDF) with Coulomb and "
+                        "viscous friction, rotor inertia and torque offsets, all at once (harness/identify/rigid_body.py)")
     p.add_argument("--model", choices=["stribeck_fourier", "coulomb_viscous"], default="stribeck_fourier",
                    help="friction model written as active into friction.json (default: the paper's eq. 17)")
     p.add_argument("--method", choices=["model", "residual"], default="model",

@@ -103,6 +103,15 @@ class LinkInertial(Candidate):
             self._cache[key] = self.Y() @ (self.pi(nl) - self.pi0)
         return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
 
+    def nl_jacobian(self, nl) -> np.ndarray:
+        """d(torque change)/d(theta), (N, n, 10): the link's regressor times the log-Cholesky Jacobian."""
+        return self.Y() @ li.pi_and_jacobian(np.asarray(nl, float))[1]
+
+    def nl_prior_precision(self, nl) -> np.ndarray:
+        """The prior's precision in theta: D^T diag(1/scale^2) D, D = d(pi)/d(theta) (the MAP's curvature)."""
+        D = li.pi_and_jacobian(np.asarray(nl, float))[1]
+        return D.T @ (D / self.scale[:, None] ** 2)
+
     def existing(self):
         return {"mass": self.m0, "com": self.c0.tolist(), "inertia": li.inertia_six(self.I0)}
 
@@ -231,9 +240,13 @@ def resolved_change(link: LinkInertial, p: dict, keys: list[str], C: np.ndarray,
     dh = m * c - link.m0 * link.c0
     sh = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, C, G), 0.0))
     sc = np.sqrt(np.maximum(C[ic, ic], 0.0))
-    return {"link": link.link, "mass": {"change": dm, "std": sm, "resolved": bool(abs(dm) > 1.96 * sm)},
+    # a change below a thousandth of the link's own scale is no change (a zero std there is not "resolved")
+    ms = 1e-3 * max(link.m0, 0.1)
+    dc = c - link.c0
+    return {"link": link.link,
+            "mass": {"change": dm, "std": sm, "resolved": bool(abs(dm) > max(1.96 * sm, ms))},
             "first_moment": {"change": dh.tolist(), "std": sh.tolist(),
-                             "resolved": bool(np.any(np.abs(dh) > 1.96 * sh))},
-            "com": {"change": (c - link.c0).tolist(), "std": sc.tolist(),
-                    "resolved": bool(np.any(np.abs(c - link.c0) > 1.96 * sc))}}
+                             "resolved": bool(np.any(np.abs(dh) > np.maximum(1.96 * sh, ms * link.L)))},
+            "com": {"change": dc.tolist(), "std": sc.tolist(),
+                    "resolved": bool(np.any(np.abs(dc) > np.maximum(1.96 * sc, 1e-3 * link.L)))}}
 

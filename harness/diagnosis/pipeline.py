@@ -35,11 +35,15 @@ def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Sel
     """Selection, then collision-like bursts in the explained residual; if any, exclude and redo."""
     lib = build_library(ctx, opt.effects, opt.max_delay)
     events: list[dict] = []
+    sel = None
     for attempt in range(2):
         selector = Selector(ctx, lib, opt)
         with bar(total=len(lib), desc=f"diagnose pass {attempt + 1}, step 1", unit="fit",
                  disable=not show_progress) as pb:
-            sel = selector.run(progress=pb if show_progress else None, label=f"diagnose pass {attempt + 1}")
+            # the second pass (bursts excluded) starts from the first pass's model
+            start = [t.cand for t in sel.accepted] if sel is not None else []
+            sel = selector.run(progress=pb if show_progress else None, label=f"diagnose pass {attempt + 1}",
+                               start=start)
         final = final_model(sel, selector)
         # bursts are looked for in what the selected model leaves unexplained
         full = solve(sel.accepted, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))

@@ -78,6 +78,15 @@ class ArmInertials(Candidate):
             self._cache[key] = self.Y() @ (self.pi(nl) - self.pi0)
         return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
 
+    def nl_jacobian(self, nl) -> np.ndarray:
+        """d(torque change)/d(theta), (N, n, 10 L): the regressor times the log-Cholesky Jacobian."""
+        return self.Y() @ self._pi_jac(np.asarray(nl, float))[1]
+
+    def nl_prior_precision(self, nl) -> np.ndarray:
+        """The prior's precision in theta: D^T diag(1/scale^2) D, D = d(pi)/d(theta) (the MAP's curvature)."""
+        D = self._pi_jac(np.asarray(nl, float))[1]
+        return D.T @ (D / self.scale[:, None] ** 2)
+
     # -- parameters: flat keys "<joint>.mass", "<joint>.com", "<joint>.inertia" -------------------------
     def _split(self, nl) -> list[tuple[LinkInertial, tuple]]:
         t = np.asarray(nl, float).reshape(-1, 10)
@@ -122,7 +131,12 @@ class ArmInertials(Candidate):
                       "change_mass": p[f"{j}.mass"] - k.m0, "change_com": d["change_com"]}
             if cov is not None:
                 per[j]["resolved"] = resolved_change(k, p, *cov, prefix=f"{j}.")
-        return {"links": per}
+        out = {"links": per}
+        if cov is not None:
+            base = self.base_change(p, cov)
+            out["base_parameters"] = {"count": len(base), "of": len(self.pi0),
+                                      "resolved": [b for b in base if b["resolved"]]}
+        return out
 
     def variable(self):
         G = self.ctx.G
@@ -200,6 +214,59 @@ class ArmInertials(Candidate):
         D = np.zeros((L, 10, L, 10))
         D[np.arange(L), :, np.arange(L), :] = d
         return p.reshape(-1), D.reshape(10 * L, 10 * L)
+
+    PARAM_NAMES = ("m", "m·cx", "m·cy", "m·cz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
+    PARAM_UNITS = ("kg",) + ("kg·m",) * 3 + ("kg·m²",) * 6
+
+    def base_parameters(self, rtol: float = IDENTIFIABLE) -> dict:
+        """Base parameters of the whole arm on the fit rows (Gautier & Khalil 1990, by QR with column pivoting).
+
+        On the scaled, weighted regressor W (rows, 10 L), QR with pivoting picks r independent columns I; every
+        other column is a combination of them, W_D = W_I beta. The base parameters are then, in physical units,
+        b_i = pi_I(i) + sum_j beta_ij (s_I(i) / s_D(j)) pi_D(j): one standard parameter plus what it absorbs.
+        Returns the index sets, the coefficient matrix (r, P) mapping pi to b, names and units."""
+        from scipy.linalg import qr
+        rows = self.ctx.ds.fit_rows
+        W = (self.Y()[rows] * self.scale).reshape(-1, len(self.pi0))
+        _, R, perm = qr(W, mode="economic", pivoting=True)
+        d = np.abs(np.diag(R))
+        r = int(np.sum(d > rtol * d[0])) if len(d) and d[0] > 0 else 0
+        I, D = perm[:r], perm[r:]
+        beta = np.linalg.solve(R[:r, :r], R[:r, r:]) if r and len(D) else np.zeros((r, len(D)))
+        A = np.zeros((r, len(self.pi0)))
+        A[np.arange(r), I] = 1.0
+        if len(D):
+            A[:, D] = beta * (self.scale[I][:, None] / self.scale[D][None, :])
+        label = lambda i: f"{self.PARAM_NAMES[i % 10]}[{self.links[i // 10].link}]"
+        return {"A": A, "independent": I, "names": [label(i) for i in range(len(self.pi0))],
+                "units": [self.PARAM_UNITS[i % 10] for i in I]}
+
+    def base_change(self, p: dict, cov) -> list[dict]:
+        """Each base parameter's change from the URDF with its HAC std (delta method), largest |z| first."""
+        bp = self.base_parameters()
+        A = bp["A"]
+        keys, C, v0 = cov
+        pi_of = lambda v: self._pi_of_flat(keys, v)
+        G = np.zeros((len(self.pi0), len(v0)))
+        for i in range(len(v0)):
+            h = 1e-7 * max(abs(v0[i]), 1e-3)
+            x = v0.copy()
+            x[i] += h
+            G[:, i] = (pi_of(x) - pi_of(v0)) / h
+        AG = A @ G
+        db = A @ (pi_of(v0) - self.pi0)
+        sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", AG, C, AG), 0.0))
+        out = []
+        for i in range(len(db)):
+            terms = sorted(((A[i, k], bp["names"][k]) for k in np.flatnonzero(np.abs(A[i]) > 1e-9)),
+                           key=lambda x: -abs(x[0]) if x[1] != bp["names"][bp["independent"][i]] else -np.inf)
+            expr = " + ".join((f"{c:.3g} " if abs(c - 1.0) > 1e-9 else "") + nm for c, nm in terms[:4])
+            if len(terms) > 4:
+                expr += f" + {len(terms) - 4} more"
+            small = 1e-3 * np.abs(A[i]) @ np.abs(self.pi0) + 1e-9
+            out.append({"expression": expr, "unit": bp["units"][i], "change": float(db[i]), "std": float(sd[i]),
+                        "resolved": bool(abs(db[i]) > max(1.96 * sd[i], small))})
+        return sorted(out, key=lambda x: -abs(x["change"]) / max(x["std"], 1e-300))
 
     def base_directions(self) -> tuple[np.ndarray, np.ndarray]:
         """Identifiable directions (rows, in the prior's scaled units) of the whole-arm regressor on the fit

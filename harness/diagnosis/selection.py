@@ -88,6 +88,10 @@ RULE = ("stepwise selection over whole models on held-out data. Forward: every r
         "parameters refitted around them (variable projection).")
 
 
+#: a cached trial on a joint whose model prediction moved by less than this fraction of the joint's held-out
+#: residual RMS (or noise) is kept for ranking (and refitted before it can be accepted); more drops it
+STALE = 0.05
+
 #: look-alike screen of the final model's equivalence classes: |corr| of two candidates' step-1 held-out torques
 SCREEN_CORR = 0.7
 #: ... and their step-1 gains within this factor of each other (look-alikes explain about as much)
@@ -266,7 +270,7 @@ class Selector:
         te = self.test_rows
         return abs(weighted_corr(t.contrib[te], o.contrib[te])) < self.opt.ambiguity_corr
 
-    def run(self, progress=None, label: str = "diagnose") -> Selection:
+    def run(self, progress=None, label: str = "diagnose", start: list[Candidate] = ()) -> Selection:
         """Stepwise selection over whole models (forward steps, each followed by backward elimination).
 
         Forward: the candidate with the largest noise-weighted held-out gain that passes (a), (b), (c),
@@ -284,6 +288,24 @@ class Selector:
         remaining = list(self.lib)
         cache: dict[str, Trial] = {}
         seen = {frozenset()}
+        if start:                                   # a warm start (the same data less a few rows): the model
+            keys = {c.key for c in start}           # of an earlier pass, refitted and then tested as usual
+            for c in [c for c in self.lib if c.key in keys]:
+                tr = self.trial(c, model, pred, w)
+                model.append(tr.term)
+                sel.accepted.append(tr.term)
+                pred = self.refit(model, w).pred
+            remaining = [c for c in remaining if c.key not in keys]
+            w = self.weights(pred)
+            self.repolish(model, w)
+            for t, why in self.eliminate(model, w):
+                model.remove(t)
+                sel.accepted.remove(t)
+                sel.removed.append({"step": 0, "candidate": t.cand.key, "reason": why})
+                remaining.append(t.cand)
+            pred = self.refit(model, w).pred
+            w = self.weights(pred)
+            seen.add(frozenset(t.cand.key for t in model))
         for step in range(opt.max_findings):
             self.w = w
             trials = []
@@ -299,6 +321,11 @@ class Selector:
                     cache[cand.key] = trials[-1]
                 if progress is not None:
                     progress.update()
+            # a cached trial whose joint's prediction moved a little since is good enough to rank, not to
+            # decide: the best few are fitted again against the model as it is
+            for i in sorted(range(len(trials)), key=lambda i: -trials[i].gain)[:TOP]:
+                if getattr(trials[i], "stale", False):
+                    trials[i] = cache[trials[i].cand.key] = self.trial(trials[i].cand, model, pred, w)
             trials = rerank(self, trials, model, pred, w)
             if step == 0:               # what each candidate alone explains: the look-alike screen of settle()
                 self.first = {t.cand.key: t.contrib[self.test_rows] for t in trials}
@@ -348,9 +375,16 @@ class Selector:
             if out:
                 log["removed"] = [t.cand.key for t, _ in out]
             new_pred = self.refit(model, w).pred
-            # a cached single-joint trial stays valid where the model's prediction did not move
-            moved = set(np.flatnonzero(np.any(np.abs(new_pred - pred) > 1e-12 * (1 + np.abs(pred)), axis=0)).tolist())
-            cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & moved)}
+            # a cached single-joint trial stays valid where the model's prediction did not move, and is kept
+            # as "stale" where it moved by less than STALE of the joint's residual (refitted if it ranks high)
+            te = self.test_rows
+            d = np.sqrt(np.mean((new_pred - pred)[te] ** 2, axis=0))
+            res = np.sqrt(np.mean((self.e - new_pred)[te] ** 2, axis=0))
+            hard = set(np.flatnonzero(d > STALE * np.maximum(res, self.noise)).tolist())
+            soft = set(np.flatnonzero(d > 0).tolist())
+            cache = {k: v for k, v in cache.items() if not (set(v.J.tolist()) & hard)}
+            for v in cache.values():
+                v.stale = getattr(v, "stale", False) or bool(set(v.J.tolist()) & soft)
             pred = new_pred
             w = self.weights(pred)
             state = frozenset(t.cand.key for t in model)

@@ -75,18 +75,25 @@ def dm_test(d: np.ndarray, min_lag: int) -> tuple[float, float, int]:
     return stat, float(stats.t.sf(stat, df)), L
 
 
-def sandwich(J: np.ndarray, r: np.ndarray, w: np.ndarray, min_lag: int) -> np.ndarray:
+def sandwich(J: np.ndarray, r: np.ndarray, w: np.ndarray, min_lag: int, prior: np.ndarray | None = None) -> np.ndarray:
     """HAC covariance of weighted least squares estimates.
 
     J (T, m, p): d(prediction)/d(parameters) per row and joint; r (T, m):
     residuals at the estimate; w (m,): per-joint weights. Scores per row
-    s_t = sum_j w_j^2 J_tj r_tj; cov = B^-1 S B^-1 with B = sum_t,j w_j^2 J_tj J_tj^T.
+    s_t = sum_j w_j^2 J_tj r_tj; cov = B^-1 S B^-1 with B = sum_t,j w_j^2 J_tj J_tj^T
+    (+ ``prior`` (p, p), the precision of a Gaussian prior of a MAP estimate, taken as a pseudo-observation:
+    B + prior and S + prior, so that a direction the data do not determine keeps the prior's variance instead
+    of the zero variance of an estimate that sits at the prior's mean whatever the data).
     """
     w2 = (w ** 2)[None, :, None]
     B = np.einsum("tjp,tjq->pq", J * w2, J)
+    if prior is not None:
+        B = B + prior
     s = np.einsum("tjp,tj->tp", J * w2, r)
     L = bandwidth(s, min_lag)
     S = long_run_cov(s, L)
+    if prior is not None:
+        S = S + prior
     Binv = np.linalg.pinv(B)
     return Binv @ S @ Binv
 

@@ -100,6 +100,12 @@ def uncertainty(fit: Fit, e, w, rows, min_lag: int) -> list[dict]:
         for i in range(C.shape[2]):
             cols.append(C[:, :, i])
             index.append((k, "lin", i))
+        if hasattr(t.cand, "nl_jacobian"):        # analytic d(torque)/d(nonlinear parameters): inertials
+            Jnl = t.cand.nl_jacobian(t.nl)
+            for i in range(Jnl.shape[2]):
+                cols.append(Jnl[:, :, i])
+                index.append((k, "nl", i))
+            continue
         for i in range(len(t.nl)):
             h = 1e-4 * max(abs(t.nl[i]), 1e-2)
             hi, lo = t.nl.copy(), t.nl.copy()
@@ -116,7 +122,12 @@ def uncertainty(fit: Fit, e, w, rows, min_lag: int) -> list[dict]:
         return out
     Jm = np.stack(cols, axis=2)[rows]
     r = (e - fit.pred)[rows]
-    cov = sandwich(Jm, r, w, min_lag)
+    prior = np.zeros((len(cols), len(cols)))     # MAP terms (inertials): their prior's precision
+    for k, t in enumerate(fit.terms):
+        if hasattr(t.cand, "nl_prior_precision"):
+            idx = [m for m, (kk, kind, _) in enumerate(index) if kk == k and kind == "nl"]
+            prior[np.ix_(idx, idx)] += t.cand.nl_prior_precision(t.nl)
+    cov = sandwich(Jm, r, w, min_lag, prior if np.any(prior) else None)
     for k, t in enumerate(fit.terms):
         idx = [m for m, (kk, _, _) in enumerate(index) if kk == k]
         lin_idx = [m for m in idx if index[m][1] == "lin"]
