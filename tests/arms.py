@@ -28,6 +28,8 @@ EVERY_EFFECT = [
     {"effect": "load_dependent_friction", "joint": "elbow_joint", "parameters": {"mu": 0.03}},
     {"effect": "friction_drift", "joint": "wrist_1_joint",
      "parameters": {"fc_start": 1.5, "fc_end": 0.5, "time_constant": 1.0}},
+    # a payload put down during the recording (half of the 2 kg payload above): the numpy step only
+    {"effect": "payload_change", "joint": None, "parameters": {"mass": -1.0, "com": [0, 0, 0.05], "time": 1.5}},
     # plant-only: load_model accepts it, the observer (and its compiled kernel) never evaluates it
     {"effect": "lugre_friction", "joint": "wrist_2_joint",
      "parameters": {"fc": 1.0, "fs": 1.4, "vs": 0.05, "sigma0": 7000.0, "sigma1": 50.0, "fv": 0.5}},

@@ -230,6 +230,11 @@ class DartArm(ContactMixin):
         """
         if mass <= 0:
             return
+        self.change_point_mass(mass, com, link)
+
+    def change_point_mass(self, mass: float, com, link: str | None = None) -> None:
+        """Add a point mass of any sign (a negative one removes mass) at ``com`` to ``link`` (default as
+        :meth:`add_point_mass`): the effect ``payload_change``, applied while the arm moves (qd is kept)."""
         body = (self.skel.getJoint(self.joint_names[-1]).getChildBodyNode() if link is None
                 else self._body(link))
         c = _vec3(com, "payload com")

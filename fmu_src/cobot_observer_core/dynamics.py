@@ -131,6 +131,18 @@ class RigidBodyModel:
               + dynamic_params(float(mass), np.asarray(com, dtype=float), I_new))
         self.model.inertias[jid] = pin.Inertia.FromDynamicParameters(pi)
 
+    def with_point_mass(self, mass: float, com) -> "RigidBodyModel":
+        """A copy whose last moving link carries an extra point mass ``mass`` (any sign: a negative one
+        removes mass) at ``com`` (that link's frame): pi_last + pi_point (effect ``payload_change``)."""
+        from .payload_change import point_mass_params
+        c = copy.copy(self)
+        c.model = self.model.copy()
+        last = c.model.njoints - 1
+        c.model.inertias[last] = pin.Inertia.FromDynamicParameters(
+            c.model.inertias[last].toDynamicParameters() + point_mass_params(mass, com))
+        c.data = c.model.createData()
+        return c
+
     def body_regressor(self, q, qd, qdd) -> np.ndarray:
         """d(tau)/d(pi) of every body's 10 inertial parameters (pinocchio's joint-torque regressor),
         (n, n, 10): [joint torque, body, parameter]."""

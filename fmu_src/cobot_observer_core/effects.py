@@ -9,7 +9,8 @@ effect is added here and nowhere else.
 Sign conventions (torques at the joint, N*m, the paper's eq. 1):
     M(q) qdd + C(q,qd) qd + G(q) + tau_f = tau_d + tau_ext
 friction effects add to tau_f; ``rotor_inertia`` adds I*qdd (M's diagonal);
-``payload`` changes the last link's inertia, ``link_inertial`` replaces one link's; measurement effects describe how
+``payload`` changes the last link's inertia (``payload_change``: from a time on), ``link_inertial`` replaces one
+link's; measurement effects describe how
 the *measured* torque differs from tau_d:
     tau_meas(t) = scale * tau_d(t - delay) + offset.
 """
@@ -38,6 +39,7 @@ class ModelParts:
     signal_friction: list = field(default_factory=list)  # per joint: [(SignalFriction, values)] (tau, t)
     rotor_inertia: np.ndarray | None = None
     payload: tuple[float, list[float]] | None = None
+    payload_change: tuple[float, list[float], float] | None = None   # (mass, com, time): payload_change.py
     #: joint index -> the corrected inertial of its child link (mass, com, inertia about the COM or None)
     link_inertials: dict = field(default_factory=dict)
     torque_offset: np.ndarray | None = None
@@ -629,6 +631,39 @@ register(FrictionDrift(
                                    f"at the start → {fmt(p['fc_end'], 'N·m')}, time constant "
                                    f"{fmt(p['time_constant'], 's')}"),
         parameters=lambda p, unc, fmt, pm: f"{pm('fc_start')}, {pm('fc_end')}, {pm('time_constant')}")))
+
+
+# ---------------------------------------------------------------------------
+# A payload picked up or put down during a recording (payload_change.py: the effect, the model after it)
+# ---------------------------------------------------------------------------
+from .payload_change import PayloadChange  # noqa: E402  (needs the classes above)
+
+
+def _change_finding(p, d, fmt):
+    m = p["mass"]
+    lo, hi = d.get("time_ci95", (NAN, NAN))
+    half = max(p["time"] - lo, hi - p["time"]) if np.isfinite(lo) and np.isfinite(hi) else NAN
+    return (f"payload {'picked up' if m > 0 else 'put down'} at t = {fmt(p['time'], 's')} (± {fmt(half, 's')}) "
+            f"since the recording's start: {fmt(abs(m), 'kg')} at com ({', '.join(fmt(x) for x in p['com'])}) m on "
+            f"the last link (before {fmt(d.get('mass_before', NAN), 'kg')}, after "
+            f"{fmt(d.get('mass_after', NAN), 'kg')})")
+
+
+register(PayloadChange(
+    "payload_change", ("mass", "com", "time"), {"mass": "kg", "com": "m", "time": "s"},
+    "point mass added to (mass > 0, picked up) or removed from (mass < 0, put down) the last link at time "
+    "[s] since the recording's start (com in that link's frame)", scope="arm", kind="payload", compiled=False,
+    default={"mass": 0.0, "com": [0.0, 0.0, 0.0], "time": 0.0},
+    diagnosis=Diagnosis(
+        "payload_change", per_joint=False, varies_with="t",
+        motions=(Motion(42, "keep the motion the same before and after the pick-up/put-down (or record each "
+                            "load separately): a change in time and a constant load, offset or drift then "
+                            "differ on both sides", ("payload", "torque_offset", "friction_drift")),),
+        finding=_change_finding,
+        parameters=lambda p, unc, fmt, pm: (f"{pm('mass')}, com = ({', '.join(fmt(x) for x in p['com'])}) m, "
+                                            f"{pm('time')}"))))
+
+
 @dataclass(frozen=True)
 class LinkInertial(Effect):
     """The corrected inertial of the child link of ``joint`` (it replaces the URDF's <inertial>).

@@ -17,6 +17,7 @@ from . import friction as fr
 from .dynamics import RigidBodyModel, read_urdf_joints
 from .errors import ModelError
 from .params import KALMAN_KEYS, Params, load_params, per_joint
+from .payload_change import changed_dynamics
 
 
 class CompiledFriction:
@@ -166,6 +167,9 @@ class ArmModel:
     signal_friction: list[list[tuple[fx.Effect, dict]]] = field(default_factory=list)
     #: joint index -> corrected inertial of its child link (mass, com, inertia six or None): ``link_inertial``
     link_inertials: dict = field(default_factory=dict)
+    #: ``payload_change`` (mass, com, time) and the rigid-body model after it (None: no change)
+    payload_change: tuple[float, list[float], float] | None = None
+    dynamics_after: RigidBodyModel | None = None
 
     @property
     def n(self) -> int:
@@ -246,6 +250,10 @@ class ArmModel:
                              "a law the observer's model cannot express (a stick-slip state, cogging); use "
                              "the observer's parameter file here (the plant-only file is the plant's truth)")
 
+    def change_time(self) -> float | None:
+        """[s since the recording's start] when the payload changes (None: it does not)."""
+        return None if self.dynamics_after is None else float(self.payload_change[2])
+
     def has_measurement_effects(self) -> bool:
         return bool(np.any(self.torque_offset) or np.any(self.torque_scale != 1.0)
                     or np.any(self.time_delay))
@@ -293,6 +301,9 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
     offset, scale, delay = parts.torque_offset, parts.torque_scale, parts.time_delay
 
     dyn = RigidBodyModel(urdf_path, rotor_inertia=rotor, payload=payload, link_inertials=parts.link_inertials)
+    change = parts.payload_change
+    dyn_after = (None if change is None or change[0] == 0
+                 else changed_dynamics(dyn, change[0], change[1]))   # payload_change.py
     obs = params.observer
     th = np.array(per_joint(obs["thresholds"], names, "thresholds"))
     ct = (0.5 * th if obs["contact_thresholds"] is None
@@ -319,7 +330,8 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         effort_limit=np.array([u.effort if u else np.inf for u in lim]),
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
         settings=settings, sources=sources, plant_only_friction=plant_only,
-        signal_friction=parts.signal_friction, link_inertials=parts.link_inertials)
+        signal_friction=parts.signal_friction, link_inertials=parts.link_inertials,
+        payload_change=change, dynamics_after=dyn_after)
     settings.standstill_margin = (arm.static_friction_level() if obs["standstill_margin"] == "auto"
                                   else np.array(per_joint(obs["standstill_margin"], names,
                                                           "standstill_margin")))

@@ -54,9 +54,14 @@ from scipy.signal import lfilter  # noqa: F401  (and the offline path, offline.p
 
 from .contact import ForceEstimator, contact_link_index
 from .flags import FlagSettings, FlagState, standstill_weight
-from .filters import DelayLine, LowPass, foh_coefficients, same_step
+from .filters import DelayLine, LowPass, foh_coefficients, lowpass_offline, same_step
 from .model import ArmModel
 from .observer_kalman import KalmanState, kalman_step
+from .payload_change import momentum_shift
+
+
+#: payload_change: a prefiltered step this close to 1 counts as 1 (the model after the change alone)
+PHI_ONE = 1.0 - 1e-12
 
 
 @dataclass
@@ -90,6 +95,9 @@ class MomentumObserver:
         self.n = model.n
         s = model.settings
         self.dynamics = model.dynamics.instance()
+        # payload_change (payload_change.py): the model after the change, from change_time on
+        self.change_time = model.change_time()
+        self.dynamics_after = None if model.dynamics_after is None else model.dynamics_after.instance()
         self.friction = model.compiled().for_instance()
         self.band = s.zero_velocity_band
         self.K_r = s.K_r.copy()
@@ -138,6 +146,8 @@ class MomentumObserver:
         self.beta_prev = np.zeros(n)
         self.r_prime = np.zeros(n)          # the disturbance estimate (both types)
         self.kalman = KalmanState(n)
+        self.p_shift = np.zeros(n)          # payload_change: p_after - p_before at the last sample before it
+        self._phi_filter: LowPass | None = None   # payload_change: the prefiltered step of the change
         self.r = np.zeros(n)
         self.tau_f = np.zeros(n)
         self.collision = np.zeros(n, dtype=bool)
@@ -242,7 +252,7 @@ class MomentumObserver:
             qf, qdf = y[:n], y[n:2 * n]
             self.tau_f = self._friction(qf, qdf, t_rel, y[2 * n:])
             net = y[2 * n:] - self.tau_f
-        p, b = self.dynamics.observer_terms(qf, qdf)
+        p, b = self._terms(t_rel, h, qf, qdf)
         beta = net + b
         if self.type == "kalman":
             if self.t_prev is None:
@@ -275,6 +285,48 @@ class MomentumObserver:
             self.force = (self.force_estimator.estimate(qf, self.r / self.K, self.contact_link)
                           if self.contact_link else np.zeros(3))
         return self.r
+
+    def _terms(self, t_rel: float, h: float, qf, qdf):
+        """(p, C^T qd - G) of the model in force at t_rel.
+
+        After a payload_change the changed model enters through the same prefilter as the signals
+        (the prefiltered states lag the change by about filter_tau): with phi the prefiltered step
+        (0 before the change, -> 1 after), p = p_b + phi (p_a - p_b - shift), b = b_b + phi (b_a - b_b).
+        ``shift`` = p_a - p_b at the last sample before the change: velocities are continuous across
+        it and no torque acts, so the momentum signal must not jump (payload_change.py).
+        """
+        if self.change_time is None:
+            return self.dynamics.observer_terms(qf, qdf)
+        if self._phi_filter is None or self._phi_filter.tau != self.filter.tau:
+            self._phi_filter = LowPass(self.filter.tau, 1)
+        step = t_rel >= self.change_time
+        phi = float(self._phi_filter(np.array([1.0 if step else 0.0]), h)[0])
+        if step and self.t_prev is not None and self.t_prev - self.t_origin < self.change_time:   # it is now
+            self.p_shift = momentum_shift(self.dynamics, self.dynamics_after, self.q_filtered, self.qd_filtered)
+        if phi == 0.0:
+            return self.dynamics.observer_terms(qf, qdf)
+        pa, ba = self.dynamics_after.observer_terms(qf, qdf)
+        if phi >= PHI_ONE:
+            return pa - self.p_shift, ba
+        pb, bb = self.dynamics.observer_terms(qf, qdf)
+        return pb + phi * (pa - pb - self.p_shift), bb + phi * (ba - bb)
+
+    def terms_batch(self, t: np.ndarray, t_rel: np.ndarray, qf: np.ndarray, qdf: np.ndarray):
+        """:meth:`_terms` over a stretch of rows (N, n) from a fresh start (the offline path)."""
+        p, b = self.dynamics.observer_terms_batch(qf, qdf)
+        if self.change_time is None or not np.any(t_rel >= self.change_time):
+            return p, b
+        step = t_rel >= self.change_time
+        phi = lowpass_offline(t, step[:, None].astype(float), self.filter.tau)[:, 0]
+        k = int(np.argmax(step))                     # first row of the change
+        lo = max(k - 1, 0)
+        pa, ba = self.dynamics_after.observer_terms_batch(qf[lo:], qdf[lo:])
+        shift = pa[0] - p[k - 1] if k > 0 else np.zeros(self.n)
+        pa, ba, ph = pa[k - lo:], ba[k - lo:], phi[k:, None]
+        full = ph >= PHI_ONE
+        p[k:] = np.where(full, pa - shift, p[k:] + ph * (pa - p[k:] - shift))
+        b[k:] = np.where(full, ba, b[k:] + ph * (ba - b[k:]))
+        return p, b
 
     @property
     def standstill_margin(self) -> np.ndarray:
@@ -312,7 +364,8 @@ class MomentumObserver:
                 "contact": self.contact.tolist(), "flags": self.flag_state.get_state(),
                 "fault": self.fault, "fault_reason": self.fault_reason,
                 "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
-                "restart_after": self._restart_after, "t_origin": self.t_origin,
+                "restart_after": self._restart_after, "t_origin": self.t_origin, "p_shift": self.p_shift.tolist(),
+                "change_filter": None if self._phi_filter is None else self._phi_filter.get_state(),
                 "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h,
                 "type": self.type, "kalman": self.kalman.get_state(),
                 "kalman_settings": [self.kalman_torque_noise.tolist(), self.kalman_momentum_noise.tolist(),
@@ -355,3 +408,8 @@ class MomentumObserver:
         self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"])
         self._restart_after = s["restart_after"]
         self.t_origin = s.get("t_origin")
+        self.p_shift = np.array(s.get("p_shift", np.zeros(self.n)), dtype=float)
+        self._phi_filter = None
+        if s.get("change_filter") is not None:
+            self._phi_filter = LowPass(self.filter.tau, 1)
+            self._phi_filter.set_state(s["change_filter"])

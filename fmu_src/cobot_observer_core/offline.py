@@ -145,7 +145,7 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
         tau_f = obs._friction(qf, qdf, t - t_origin, y[:, 2 * n:])
         net = y[:, 2 * n:] - tau_f
     N = len(t)
-    p, beta = obs.dynamics.observer_terms_batch(qf, qdf)
+    p, beta = obs.terms_batch(t, t - t_origin, qf, qdf)      # the changed model after a payload_change
     beta += net
     r_prime = np.zeros((N, n))
     if obs.type == "kalman":

@@ -10,7 +10,8 @@ its plant-only stick-slip laws (``lugre_friction``: ``ArmModel.plant_only_fricti
 through a zero-velocity band, the laws of the drive torque and of time
 (``load_dependent_friction``, ``friction_drift``: ``ArmModel.signal_friction``, see
 :meth:`Plant._friction_law`) and plant-only cogging (``cogging_torque``), added to
-the friction torque.
+the friction torque. A ``payload_change`` changes the DART body of the last link at its time
+(:meth:`Plant.sync_payload_change`).
 The controller is computed torque on the nominal rigid-body model
 (pinocchio, rotor inertia included, friction unknown to it):
 
@@ -228,6 +229,9 @@ class Plant:
         self.stop_time: float | None = None
         self._measurement = model.has_measurement_effects()
         self._has_delay = bool(np.any(model.time_delay))
+        # payload_change: (mass, com, time), applied to the DART body from that time on (payload_change.py)
+        self._change = model.payload_change if model.change_time() is not None else None
+        self._change_applied = False
         self.reset_state()
 
     def _friction_law(self):
@@ -266,6 +270,18 @@ class Plant:
         self.arm.set_obstacle_offset(0.0, 0.0)
         self._tau_valid_at = None
         self._force_active = None            # apply_contact sets the force on its next call
+        self.sync_payload_change(0.0)
+
+    def sync_payload_change(self, t: float) -> None:
+        """The DART body carries the payload_change's point mass iff t >= its time (a state set back
+        before it, or a reset, takes it off again); the velocities are kept."""
+        if self._change is None:
+            return
+        want = t >= self._change[2] - 1e-12
+        if want != self._change_applied:
+            mass, com, _ = self._change
+            self.arm.change_point_mass(mass if want else -mass, com)
+            self._change_applied = want
 
     # -- desired motion, including the reaction after a stop ---------------------------
     def desired(self, t: float):
@@ -348,6 +364,7 @@ class Plant:
             if not (first and self._tau_valid_at == self.t):
                 self.tau_d = self.control(self.t)
             first = False
+            self.sync_payload_change(self.t)
             self.arm.step(self.tau_d, dt)
             self._step_obstacle(dt)
             self.t += dt
