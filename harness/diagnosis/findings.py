@@ -110,6 +110,8 @@ def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, 
     cov = unc.pop("_cov", None)
     uncertainty = {key: {"std": s, "ci95": [_v(p, key) - 1.96 * s, _v(p, key) + 1.96 * s]}
                    for key, s in unc.items()}
+    if hasattr(cand, "interval_of"):     # a parameter the sandwich cannot bound (payload_change's time)
+        uncertainty.update(cand.interval_of(p))
     derived = _derived(cand, p, cov)
     label = cand.variable()[0]
     f = {"effect": cand.effect, "joint": cand.joint_name, "parameters": p, "uncertainty": uncertainty,

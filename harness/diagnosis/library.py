@@ -53,6 +53,10 @@ class Context:
         self._tau_joint = {}   # per segment: the joint torque the friction of tau sees (tau_joint)
         for s in ds.segments:
             tau = np.array([dyn.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(s.q, s.qd, s.qdd)])
+            if model.change_time() is not None:     # payload_change: the changed last link from its time on
+                late = np.flatnonzero(s.t >= model.change_time())
+                after = model.dynamics_after
+                tau[late] = [after.inverse_dynamics(s.q[k], s.qd[k], s.qdd[k]) for k in late]
             tau += model.friction_torque(s.q, s.qd)
             if model.has_signal_friction():
                 tau += model.signal_friction_torque(s.t, s.qd, self.tau_joint(s))
@@ -93,6 +97,7 @@ class Context:
             dyn = self.model.dynamics
             full = {id(s): np.array([dyn.last_link_regressor(q, qd, qdd)
                                      for q, qd, qdd in zip(s.q, s.qd, s.qdd)]) for s in self.ds.segments}
+            self.payload_full = full         # per segment at full rate, unfiltered (payload_change gates it)
             self._payload_Y = np.stack([self.phys(lambda s, k=k: full[id(s)][:, k, :], k)
                                         for k in range(self.n)], axis=1)
         return self._payload_Y
@@ -413,6 +418,9 @@ def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: floa
 from .library_friction import Drift, LoadFriction  # noqa: E402  (subclasses of Friction above)
 
 GROUPS.update({"load_friction": LoadFriction, "drift": Drift})
+from .library_change import PayloadChange  # noqa: E402  (a Candidate on the payload regressor above)
+
+GROUPS["payload_change"] = PayloadChange
 from .inertial import LinkInertial  # noqa: E402  (it builds on Candidate and Context above)
 
 GROUPS["link_inertial"] = LinkInertial

@@ -21,7 +21,8 @@ from cobot_observer_core import load_model
 from cobot_observer_core.params import save_params
 
 from .findings import Final, final_model
-from .library import Context, build_library
+from .change import change_point, split_at, summary_line
+from .library import VOCABULARY, Context, build_library
 from .locate import bursts, locate
 from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
@@ -31,15 +32,33 @@ from ..progress import bar
 from ..recording import read_recording, refuse_implausible, warn
 
 
-def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Selection, Final, list[dict]]:
+def analyse(ctx: Context, opt: Options, show_progress: bool = True,
+            chronological: bool = True) -> tuple[Selection, Final, list[dict]]:
+    """Selection (with collision-like bursts excluded), then the payload-change scan of what it leaves: a
+    located change splits each recording into two chronologically split pieces and the selection is redone,
+    so that both sides of the change are fitted and held out (``ctx.change_point``, ``ctx.split_notes``)."""
+    sel, final, events = _select(ctx, opt, show_progress)
+    ctx.change_point, ctx.split_notes = None, []
+    if chronological and "payload_change" in (opt.effects or VOCABULARY):
+        selector = Selector(ctx, [], opt)
+        ctx.change_point = change_point(ctx, final, selector, opt)
+        if ctx.change_point is not None and ctx.change_point["significant"]:
+            ctx.split_notes = split_at(ctx.ds, ctx.change_point["time"], opt)
+            if ctx.split_notes:
+                sel, final, more = _select(ctx, opt, show_progress, first=2)
+                events = events + more
+    return sel, final, events
+
+
+def _select(ctx: Context, opt: Options, show_progress: bool, first: int = 1) -> tuple[Selection, Final, list[dict]]:
     """Selection, then collision-like bursts in the explained residual; if any, exclude and redo."""
     lib = build_library(ctx, opt.effects, opt.max_delay)
     events: list[dict] = []
     for attempt in range(2):
         selector = Selector(ctx, lib, opt)
-        with bar(total=len(lib), desc=f"diagnose pass {attempt + 1}, step 1", unit="fit",
-                 disable=not show_progress) as pb:
-            sel = selector.run(progress=pb if show_progress else None, label=f"diagnose pass {attempt + 1}")
+        label = f"diagnose pass {first + attempt}"
+        with bar(total=len(lib), desc=f"{label}, step 1", unit="fit", disable=not show_progress) as pb:
+            sel = selector.run(progress=pb if show_progress else None, label=label)
         final = final_model(sel, selector)
         # bursts are looked for in what even the ambiguous (nuisance) terms leave unexplained
         full = solve(sel.accepted + sel.nuisance, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))
@@ -94,7 +113,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
     data_warnings = [w for r in recs + vrecs for w in r.warnings]
     ds = make_dataset(recs, vrecs, model.n, opt)
     ctx = Context(ds, model)
-    sel, final, events = analyse(ctx, opt, show_progress)
+    sel, final, events = analyse(ctx, opt, show_progress, chronological=not vrecs)
     names = model.joint_names
     test = ds.test_rows
 
@@ -124,7 +143,8 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         "options": asdict(opt),
         "data": {"fit": [str(p) for p in recordings], "validate": [str(p) for p in validate],
                  "split": "separate recordings" if vrecs else
-                 f"chronological: first {1 - opt.holdout:.0%} of each recording fit, last {opt.holdout:.0%} held out",
+                 f"chronological: first {1 - opt.holdout:.0%} of each recording fit, last {opt.holdout:.0%} held out"
+                 + ("; " + "; ".join(ctx.split_notes) if ctx.split_notes else ""),
                  "rows_fit": int(ds.fit_rows.sum()), "rows_held_out": int(test.sum()),
                  "rows_excluded": int((~ds.valid).sum()),
                  "sample_rates_hz": [s.fs for s in ds.segments],
@@ -139,12 +159,14 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         "collision_like_events": [dict(ev, joints=[names[j] for j in ev["joints"]],
                                        peak={names[j]: v for j, v in ev["peak"].items()}) for ev in events],
         "steps": sel.steps,
+        # the payload-change scan of what the first pass left (change.py); a located change split the recordings
+        "change_point": ctx.change_point,
         # what the diagnosed model still misses on the held-out data (see unexplained.py)
         "unexplained": unexplained(ds, names, ctx.e, final.fit.pred, selector_lag(ds, opt), ctx.G,
                                    final.rmse_before, ctx.tau_model + final.fit.pred),
         "unexplained_rule": unexplained_rule(),
     }
-    result["summary"] = summary(result)
+    result["summary"] = summary_line(result) + summary(result)
     if command:
         result["command"] = command
     from .report import next_step_commands

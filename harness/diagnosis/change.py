@@ -1,0 +1,284 @@
+"""When in a recording the payload changed: a change-point scan of the residual on the payload regressor.
+
+Model (a structural change in a linear regression; Andrews 1993, Bai 1997): on the analysis rows,
+
+    r_t = A_t theta_before + e_t   (t < tau),      r_t = A_t theta_after + e_t   (t >= tau),
+
+t the time since the recording's start (a change at tau applies to every recording at its own tau),
+A_t (joints x 4) the parallel-filtered last-link regressor columns of (m, m c) (a point mass; its own
+rotational inertia, m (|c|^2 - c c^T), is left out of the scan and fitted later), rows and residual
+weighted per joint as the selection weighs them. Both sides are fitted freely ("the payload before
+and after"), so a constant payload error is not a change.
+
+* **Location**: tau_hat = argmin S(tau), S the weighted SSR with theta_before and theta_after fitted
+  on their sides (the least-squares break date, Bai 1997), over every gap between analysis rows that
+  leaves at least :data:`TRIM` of the rows and :data:`MIN_SIDE` seconds on each side; cumulative sums
+  make it one pass.
+* **Significance**: the sup-LM statistic (Andrews 1993) sup_k S_k' V_k^+ S_k, S_k the cumulative
+  scores of the no-change fit (one theta), V_k their HAC covariance under no change (Newey-West,
+  Bartlett kernel, the selection's bandwidth: :func:`.stats.bandwidth`), referred to the supremum of
+  a squared 4-dimensional standardised Brownian bridge ||B(l)||^2 / (l (1 - l)) over the same trimmed
+  range of the variance fraction l_k = tr(Omega^+ Omega_k) / 4 (simulated with a fixed seed,
+  :data:`N_SIM` paths). This treats the scores as stationary (V_k ~ l (1 - l) Omega), as they are for
+  a repeated excitation.
+* **Interval**: Hansen's (2000) likelihood-ratio inversion, {tau : (S(tau) - S(tau_hat)) / sigma^2 <=
+  eta^2 c}, c = -2 ln(1 - sqrt(0.95)) = 7.35, eta^2 = the long-run over the short-run variance of the
+  scores along the change (autocorrelated residuals widen it); its hull, never narrower than the gap
+  between the two rows the change falls between.
+
+Used twice: by the ``payload_change`` candidate on its fit rows (:mod:`.library_change`), and after the
+first selection pass on every row of what that pass leaves unexplained (:func:`change_point`), to split
+each recording at a located change (:func:`split_at`) so that both sides of it are fitted *and* held out
+(the chronological split holds out only the recording's end: a change in it could not be fitted, a
+change before it would be held out on one side only).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .stats import bandwidth
+
+#: trimming: each side of a change keeps at least this fraction of the rows ...
+TRIM = 0.05
+#: ... and this many seconds
+MIN_SIDE = 1.0
+#: paths simulated for the sup-LM's null distribution (fixed seed)
+N_SIM = 4000
+#: Hansen (2000): c(0.95) = -2 ln(1 - sqrt(0.95))
+C95 = -2.0 * math.log(1.0 - math.sqrt(0.95))
+#: a recording is split at a change only if both pieces are at least this long [s]
+MIN_PIECE = 6.0
+
+
+@dataclass
+class Scan:
+    """A located change on K rows: k rows (in time order) before it."""
+
+    k: int
+    time: float                     # (t_{k-1} + t_k) / 2 [s since the recording's start]
+    interval: tuple[float, float]   # Hansen's 95 % interval (hull) [s]
+    resolution: float               # t_k - t_{k-1} [s]
+    stat: float                     # sup-LM
+    p: float                        # its p value against the no-change null
+    theta_before: np.ndarray        # (m, m cx, m cy, m cz) before and after [kg, kg m]
+    theta_after: np.ndarray
+    eta2: float                     # long-run / short-run variance of the scores along the change
+    rows_before: int
+    rows_after: int
+
+    @property
+    def mass_change(self) -> float:
+        return float(self.theta_after[0] - self.theta_before[0])
+
+    def as_dict(self) -> dict:
+        return {"time": self.time, "ci95": list(self.interval), "resolution": self.resolution,
+                "sup_lm": self.stat, "p": self.p, "mass_before": float(self.theta_before[0]),
+                "mass_after": float(self.theta_after[0]), "mass_change": self.mass_change,
+                "eta2": self.eta2, "rows_before": self.rows_before, "rows_after": self.rows_after}
+
+
+def _pinv_quad(Q: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """b' Q^-1 b for stacked (K, p, p), (K, p); a relative ridge of 1e-10 keeps near-singular sides finite."""
+    p = Q.shape[-1]
+    ridge = 1e-10 * np.trace(Q, axis1=-2, axis2=-1) / p + 1e-300
+    x = np.linalg.solve(Q + ridge[..., None, None] * np.eye(p), b[..., None])[..., 0]
+    return np.einsum("kp,kp->k", b, x)
+
+
+def _cumulative_hac(s: np.ndarray, seg: np.ndarray, L: int) -> np.ndarray:
+    """Omega_k = sum_{i, i' < k} kappa(|i - i'|) s_i s_i' (Bartlett, within each recording), (K + 1, p, p)."""
+    K, p = s.shape
+    inc = np.einsum("kp,kq->kpq", s, s)
+    kappa = np.concatenate([[0.0], 1.0 - np.arange(1, L + 1) / (L + 1)])
+    D = np.zeros_like(s)
+    for g in np.unique(seg):                  # D_i = sum_l kappa_l s_{i-l}, the same recording's past
+        m = seg == g
+        D[m] = lfilter(kappa, [1.0], s[m], axis=0)
+    inc += np.einsum("kp,kq->kpq", s, D) + np.einsum("kp,kq->kpq", D, s)
+    out = np.zeros((K + 1, p, p))
+    out[1:] = np.cumsum(inc, axis=0)
+    return out
+
+
+@lru_cache(maxsize=4)
+def _null_paths(p: int, n_grid: int = 1000) -> np.ndarray:
+    """||B(l)||^2 / (l (1 - l)) on l = 1/n_grid .. 1 - 1/n_grid for N_SIM p-dim Brownian bridges B
+    (fixed seed), (N_SIM, n_grid - 1) float32: the sup-LM's null distribution for any trimmed range."""
+    rng = np.random.default_rng(20240522)
+    grid = np.arange(1, n_grid) / n_grid
+    out = np.empty((N_SIM, n_grid - 1), dtype=np.float32)
+    for a in range(0, N_SIM, 500):
+        W = np.cumsum(rng.standard_normal((min(500, N_SIM - a), n_grid, p)), axis=1) / math.sqrt(n_grid)
+        B = W[:, :-1] - grid[None, :, None] * W[:, -1:, :]
+        out[a:a + len(W)] = np.sum(B * B, axis=2) / (grid * (1 - grid))[None, :]
+    return out
+
+
+def null_sups(lo: float, hi: float, p: int) -> np.ndarray:
+    """N_SIM draws of sup_{lo <= l <= hi} ||B(l)||^2 / (l (1 - l)) (the sup-LM's null, Andrews 1993)."""
+    paths = _null_paths(p)
+    grid = np.arange(1, paths.shape[1] + 1) / (paths.shape[1] + 1)
+    use = (grid >= lo) & (grid <= hi)
+    if not use.any():
+        use[np.argmin(np.abs(grid - 0.5 * (lo + hi)))] = True
+    return paths[:, use].max(axis=1)
+
+
+def scan(t: np.ndarray, seg: np.ndarray, A: np.ndarray, r: np.ndarray, w: np.ndarray, min_lag: int,
+         allowed: tuple[float, float] | None = None, test: bool = True) -> Scan | None:
+    """Locate and test a change in the regression of r (K, m) on A (K, m, 4), rows weighted w (m,).
+
+    ``t`` (K,) time since each row's recording start, ``seg`` (K,) its recording; ``allowed``: the
+    range of change times considered (default: all, trimmed); ``test`` False: no significance (stat
+    and p NaN, the candidate's own fit needs only the location and interval). None when no gap qualifies.
+    """
+    order = np.argsort(t, kind="stable")
+    t, seg = t[order], seg[order]
+    X = A[order] * w[None, :, None]
+    y = r[order] * w[None, :]
+    K, _, p = X.shape
+    if K < 20:
+        return None
+    scale = np.sqrt(np.einsum("kmp,kmp->p", X, X))
+    scale[scale == 0] = 1.0
+    X = X / scale
+    Qc = np.zeros((K + 1, p, p))
+    Qc[1:] = np.cumsum(np.einsum("kmp,kmq->kpq", X, X), axis=0)
+    bc = np.zeros((K + 1, p))
+    bc[1:] = np.cumsum(np.einsum("kmp,km->kp", X, y), axis=0)
+    Q, b = Qc[-1], bc[-1]
+    S_tot = float(np.sum(y * y))
+    # candidate splits k (rows < k before): between distinct times, trimmed
+    k_all = np.arange(1, K)
+    span = t[-1] - t[0]
+    ok = (t[k_all] > t[k_all - 1]) & (k_all >= TRIM * K) & (K - k_all >= TRIM * K)
+    ok &= (t[k_all - 1] - t[0] >= min(MIN_SIDE, span / 4)) & (t[-1] - t[k_all] >= min(MIN_SIDE, span / 4))
+    if allowed is not None:
+        mid = 0.5 * (t[k_all] + t[k_all - 1])
+        ok &= (mid >= allowed[0]) & (mid <= allowed[1])
+    ks = k_all[ok]
+    if not len(ks):
+        return None
+    gain = _pinv_quad(Qc[ks], bc[ks]) + _pinv_quad(Q[None] - Qc[ks], b[None] - bc[ks])
+    S = S_tot - gain
+    i = int(np.argmin(S))
+    k = int(ks[i])
+    Qinv = np.linalg.pinv(Q, rcond=1e-8, hermitian=True)
+    th_b = np.linalg.pinv(Qc[k], rcond=1e-8, hermitian=True) @ bc[k]
+    th_a = np.linalg.pinv(Q - Qc[k], rcond=1e-8, hermitian=True) @ (b - bc[k])
+    stat, pval = (_sup_lm(X, y, Qc, Qinv, b, seg, ks, min_lag) if test else (float("nan"), float("nan")))
+    # -- interval: Hansen's LR inversion, eta^2 for autocorrelated scores ---------------------------
+    u1 = y - np.where((np.arange(K) < k)[:, None], np.einsum("kmp,p->km", X, th_b),
+                      np.einsum("kmp,p->km", X, th_a))
+    sigma2 = float(np.sum(u1 * u1)) / u1.size
+    xd = np.einsum("kmp,p->km", X, th_a - th_b)
+    z = np.sum(xd * u1, axis=1)
+    d = float(np.mean(np.sum(xd * xd, axis=1)))
+    Lz = bandwidth(z, min_lag)
+    zc = z - z.mean()
+    lrv = float(zc @ zc) + 2.0 * sum((1 - l / (Lz + 1)) * float(zc[l:] @ zc[:-l]) for l in range(1, Lz + 1))
+    eta2 = max(1.0, lrv / K / (d * sigma2)) if d > 0 and sigma2 > 0 else 1.0
+    inside = ks[(S - S[i]) / max(sigma2, 1e-300) <= eta2 * C95]
+    lo, hi = float(t[inside.min() - 1]), float(t[inside.max()])
+    th_b, th_a = th_b / scale, th_a / scale
+    return Scan(k=k, time=0.5 * (t[k - 1] + t[k]), interval=(lo, hi), resolution=float(t[k] - t[k - 1]),
+                stat=stat, p=pval, theta_before=th_b, theta_after=th_a, eta2=float(eta2),
+                rows_before=k, rows_after=K - k)
+
+
+def _sup_lm(X, y, Qc, Qinv, b, seg, ks, min_lag: int) -> tuple[float, float]:
+    """(sup-LM, p): the no-change fit's cumulative scores S_k, HAC covariance V_k under no change,
+    sup_k S_k' V_k^+ S_k against the simulated Brownian-bridge null on the same variance-fraction range."""
+    p = X.shape[2]
+    u0 = y - np.einsum("kmp,p->km", X, Qinv @ b)
+    s = np.einsum("kmp,km->kp", X, u0)
+    Om = _cumulative_hac(s, seg, bandwidth(s, min_lag))
+    Omega = Om[-1]
+    Sc = np.concatenate([np.zeros((1, p)), np.cumsum(s, axis=0)])[ks]
+    P = Qc[ks] @ Qinv                                              # Q_k Q^-1
+    Omk = Om[ks]
+    Pt = np.swapaxes(P, 1, 2)
+    V = Omk - Omk @ Pt - P @ Omk + P @ Omega @ Pt
+    stat = float(np.max(_pinv_quad(V, Sc)))
+    lam = np.einsum("pq,kqp->k", np.linalg.pinv(Omega, rcond=1e-8, hermitian=True), Omk) / p
+    sups = null_sups(float(lam.min()), float(lam.max()), p)
+    return stat, float((np.sum(sups >= stat) + 1) / (len(sups) + 1))
+
+
+def change_torque(A: np.ndarray, sc: Scan) -> np.ndarray:
+    """(m,) RMS per joint [N·m] of the located change's torque A (theta_after - theta_before)."""
+    x = np.einsum("kmp,p->km", A, sc.theta_after - sc.theta_before)
+    return np.sqrt(np.mean(x * x, axis=0))
+
+
+def split_at(ds, tau: float, opt) -> list[str]:
+    """Split every recording whose analysis rows straddle ``tau`` into the piece before and the piece
+    after it and hold out each piece's end *away from the change*: the first ``holdout`` of the piece
+    before, the last ``holdout`` of the piece after, gap/2 left out on both sides of each split point.
+    Both sides of the change are held out, and the time around it, which locates it, is
+    fitted (held-out rows next to it would leave the fit rows a gap the change could be anywhere in).
+    Returns a note per recording split (empty: none could be, a piece would be shorter than MIN_PIECE)."""
+    notes = []
+    for i, seg in enumerate(ds.segments):
+        idx = np.flatnonzero(ds.seg_id == i)
+        t = ds.t[idx]
+        pieces = [t < tau, t >= tau]
+        if any(not m.any() or np.ptp(t[m]) < MIN_PIECE for m in pieces):
+            continue
+        test = np.zeros(len(idx), dtype=bool)
+        gap = np.zeros(len(idx), dtype=bool)   # no gap at tau: both sides of it are fitted
+        for m, held_first in zip(pieces, (True, False)):
+            T0, T1 = t[m].min(), t[m].max()
+            split = T0 + (opt.holdout if held_first else 1.0 - opt.holdout) * (T1 - T0)
+            test[m] = (t[m] < split) if held_first else (t[m] > split)
+            gap |= m & (np.abs(t - split) < opt.gap / 2)
+        ds.test[idx] = test
+        ds.valid[idx[gap]] = False
+        seg.role = test
+        notes.append(f"{seg.name}: split at the located change t = {tau:.4g} s; held out: the first "
+                     f"{opt.holdout:.0%} of the piece before it and the last {opt.holdout:.0%} of the piece after "
+                     "it (both sides of the change held out, the time around it fitted)")
+    return notes
+
+
+def change_point(ctx, final, selector, opt) -> dict | None:
+    """The change-point scan on every valid row (fit and held out) of what the selection's final model
+    leaves unexplained, a payload_change finding left out. ``significant``: sup-LM p < alpha and the
+    change's torque reaches the practical floor of rule (a) on some joint. None: nothing to scan."""
+    from .fitting import solve
+    ds = ctx.ds
+    terms = [t for t in final.fit.terms if t.cand.effect != "payload_change"]
+    J = np.arange(ctx.n)
+    pred = solve(terms, ctx.e, final.weights, selector.fit_rows, J).pred if terms else np.zeros_like(ctx.e)
+    rows = ds.valid
+    A = ctx.payload_Y()[rows][:, :, :4]
+    sc = scan(ds.t[rows], ds.seg_id[rows], A, (ctx.e - pred)[rows], final.weights, selector.min_lag)
+    if sc is None:
+        return None
+    size = change_torque(A, sc)
+    practical = bool(np.any(size >= selector.floor))
+    out = sc.as_dict()
+    out.update({"torque_rms": dict(zip(ctx.names, size.tolist())), "practical": practical,
+                "significant": bool(sc.p < opt.alpha and practical), "alpha": opt.alpha,
+                "method": "least-squares break date of the last-link (m, m c) regression, sup-LM test (HAC) "
+                          "against a simulated Brownian-bridge null, Hansen (2000) LR interval",
+                "rows": "every valid row (fit and held out) of the first pass's residual"})
+    return out
+
+
+def summary_line(result: dict) -> str:
+    """'1.2 kg picked up at t = 12.4 s (± 0.01 s)' for the summary, or "" without a payload_change finding."""
+    for f in result.get("findings", []):
+        if f["effect"] == "payload_change":
+            p, d = f["parameters"], f.get("derived", {})
+            lo, hi = d.get("time_ci95", (p["time"], p["time"]))
+            half = max(p["time"] - lo, hi - p["time"])
+            how = "picked up" if p["mass"] > 0 else "put down"
+            return (f"A change during the recording: {abs(p['mass']):.3g} kg {how} at t = {p['time']:.4g} s "
+                    f"(± {half:.2g} s) since the recording's start. ")
+    return ""
