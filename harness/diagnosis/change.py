@@ -28,9 +28,10 @@ and after"), so a constant payload error is not a change.
 
 Used twice: by the ``payload_change`` candidate on its fit rows (:mod:`.library_change`), and after the
 first selection pass on every row of what that pass leaves unexplained (:func:`change_point`), to split
-each recording at a located change (:func:`split_at`) so that both sides of it are fitted *and* held out
-(the chronological split holds out only the recording's end: a change in it could not be fitted, a
-change before it would be held out on one side only).
+the recordings where the change is late (:func:`split_at`): the chronological split holds out the
+recording's end, so a change in or near it could not be fitted; the split moves to the last part of
+the time after the change, so that the change is fitted on both sides and every held-out row is after
+it (as for an early change: held-out rows before the change would only hold zeros of the candidate).
 """
 from __future__ import annotations
 
@@ -51,7 +52,9 @@ MIN_SIDE = 1.0
 N_SIM = 4000
 #: Hansen (2000): c(0.95) = -2 ln(1 - sqrt(0.95))
 C95 = -2.0 * math.log(1.0 - math.sqrt(0.95))
-#: a recording is split at a change only if both pieces are at least this long [s]
+#: the fit rows must see at least this much time after a change [s] (else the split moves: split_at) ...
+MIN_FIT_AFTER = 5.0
+#: ... if the recording goes on for at least this long after it [s]
 MIN_PIECE = 6.0
 
 
@@ -217,32 +220,30 @@ def change_torque(A: np.ndarray, sc: Scan) -> np.ndarray:
 
 
 def split_at(ds, tau: float, opt) -> list[str]:
-    """Split every recording whose analysis rows straddle ``tau`` into the piece before and the piece
-    after it and hold out each piece's end *away from the change*: the first ``holdout`` of the piece
-    before, the last ``holdout`` of the piece after, gap/2 left out on both sides of each split point.
-    Both sides of the change are held out, and the time around it, which locates it, is
-    fitted (held-out rows next to it would leave the fit rows a gap the change could be anywhere in).
-    Returns a note per recording split (empty: none could be, a piece would be shorter than MIN_PIECE)."""
+    """Move the chronological split of every recording whose fit rows see too little of the time after
+    the change at ``tau`` (less than :data:`MIN_FIT_AFTER` s: the change is late, in or near the held-out
+    end): its held-out rows become the last ``holdout`` of the piece after the change, everything before
+    them is fitted (gap/2 left out on both sides of the new split point). The change is then fitted on
+    both sides and every held-out row is after it, as for a change early enough to be inside the fit
+    part. Returns a note per recording re-split (empty: none needed, or the piece after the change is
+    shorter than MIN_PIECE)."""
     notes = []
     for i, seg in enumerate(ds.segments):
         idx = np.flatnonzero(ds.seg_id == i)
         t = ds.t[idx]
-        pieces = [t < tau, t >= tau]
-        if any(not m.any() or np.ptp(t[m]) < MIN_PIECE for m in pieces):
+        fit_after = t[~ds.test[idx] & ds.valid[idx] & (t >= tau)]
+        if len(fit_after) and np.ptp(fit_after) >= MIN_FIT_AFTER:
+            continue                              # the chronological split already fits it
+        T1 = float(t.max())
+        if T1 - tau < MIN_PIECE:
             continue
-        test = np.zeros(len(idx), dtype=bool)
-        gap = np.zeros(len(idx), dtype=bool)   # no gap at tau: both sides of it are fitted
-        for m, held_first in zip(pieces, (True, False)):
-            T0, T1 = t[m].min(), t[m].max()
-            split = T0 + (opt.holdout if held_first else 1.0 - opt.holdout) * (T1 - T0)
-            test[m] = (t[m] < split) if held_first else (t[m] > split)
-            gap |= m & (np.abs(t - split) < opt.gap / 2)
+        split = tau + (1.0 - opt.holdout) * (T1 - tau)
+        test = t > split
         ds.test[idx] = test
-        ds.valid[idx[gap]] = False
+        ds.valid[idx[np.abs(t - split) < opt.gap / 2]] = False
         seg.role = test
-        notes.append(f"{seg.name}: split at the located change t = {tau:.4g} s; held out: the first "
-                     f"{opt.holdout:.0%} of the piece before it and the last {opt.holdout:.0%} of the piece after "
-                     "it (both sides of the change held out, the time around it fitted)")
+        notes.append(f"{seg.name}: the located change at t = {tau:.4g} s is late: held out the last "
+                     f"{opt.holdout:.0%} of the time after it (from {split:.4g} s), fitted everything before")
     return notes
 
 
@@ -269,6 +270,23 @@ def change_point(ctx, final, selector, opt) -> dict | None:
                           "against a simulated Brownian-bridge null, Hansen (2000) LR interval",
                 "rows": "every valid row (fit and held out) of the first pass's residual"})
     return out
+
+
+def onset_is_no_event(ds, events: list[dict], exclude: np.ndarray, terms) -> tuple[list[dict], np.ndarray]:
+    """Collision-like bursts at an accepted payload change's time are its onset, not a contact: the
+    zero-phase state filter smears the jump of the acceleration there over a few rows (a short
+    residual burst), and excluding them would leave the fit rows a hole the change could be anywhere
+    in. They are dropped from (events, exclude) (the exclusion is rebuilt from the other events)."""
+    times = [float(t.nl[4]) for t in terms if t.cand.effect == "payload_change"]
+    keep = [ev for ev in events if not any(ev["t_start"] - 0.25 <= tc <= ev["t_end"] + 0.25 for tc in times)]
+    if len(keep) == len(events):
+        return events, exclude
+    out = np.zeros_like(exclude)
+    names = [s.name for s in ds.segments]
+    for ev in keep:
+        m = (ds.seg_id == names.index(ev["recording"])) & (ds.t >= ev["t_start"] - 0.25) & (ds.t <= ev["t_end"] + 0.25)
+        out |= m
+    return keep, out
 
 
 def summary_line(result: dict) -> str:

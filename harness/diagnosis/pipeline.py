@@ -21,7 +21,7 @@ from cobot_observer_core import load_model
 from cobot_observer_core.params import save_params
 
 from .findings import Final, final_model
-from .change import change_point, split_at, summary_line
+from .change import change_point, onset_is_no_event, split_at, summary_line
 from .library import VOCABULARY, Context, build_library
 from .locate import bursts, locate
 from .selection import Selection, Selector, rule_text, solve
@@ -34,19 +34,23 @@ from ..recording import read_recording, refuse_implausible, warn
 
 def analyse(ctx: Context, opt: Options, show_progress: bool = True,
             chronological: bool = True) -> tuple[Selection, Final, list[dict]]:
-    """Selection (with collision-like bursts excluded), then the payload-change scan of what it leaves: a
-    located change splits each recording into two chronologically split pieces and the selection is redone,
-    so that both sides of the change are fitted and held out (``ctx.change_point``, ``ctx.split_notes``)."""
+    """Selection (with collision-like bursts excluded), then the payload-change scan of what it leaves
+    (``ctx.change_point``, change.py). A change located where the chronological split's fit rows see too
+    little of the time after it (late in a recording) moves the split (``ctx.split_notes``) and the whole
+    analysis is redone on it, bursts included (the step of an unexplained change looks like a burst)."""
+    valid = ctx.ds.valid.copy()
     sel, final, events = _select(ctx, opt, show_progress)
     ctx.change_point, ctx.split_notes = None, []
     if chronological and "payload_change" in (opt.effects or VOCABULARY):
-        selector = Selector(ctx, [], opt)
-        ctx.change_point = change_point(ctx, final, selector, opt)
+        ctx.change_point = change_point(ctx, final, Selector(ctx, [], opt), opt)
         if ctx.change_point is not None and ctx.change_point["significant"]:
+            now = ctx.ds.valid.copy()
+            ctx.ds.valid[:] = valid
             ctx.split_notes = split_at(ctx.ds, ctx.change_point["time"], opt)
             if ctx.split_notes:
-                sel, final, more = _select(ctx, opt, show_progress, first=2)
-                events = events + more
+                sel, final, events = _select(ctx, opt, show_progress, first=3)
+            else:
+                ctx.ds.valid[:] = now
     return sel, final, events
 
 
@@ -63,6 +67,7 @@ def _select(ctx: Context, opt: Options, show_progress: bool, first: int = 1) -> 
         # bursts are looked for in what even the ambiguous (nuisance) terms leave unexplained
         full = solve(sel.accepted + sel.nuisance, ctx.e, final.weights, selector.fit_rows, np.arange(ctx.n))
         found, exclude = bursts(ctx.ds, ctx.e - full.pred, opt, selector.floor, friction_level(ctx, full))
+        found, exclude = onset_is_no_event(ctx.ds, found, exclude, sel.accepted)
         new = exclude & ctx.ds.valid
         if attempt == 0 and new.any():
             events = found
