@@ -131,6 +131,8 @@ def test_concealed_effect_is_named_fitted_and_modelled(lab, effect):
     # nothing else of any size is blamed
     for f in r["findings"][1:]:
         assert f["torque_explained"] < 0.1 * first["torque_explained"], f["explanation"]
+    if effect == "payload":           # carried from the start: not a change during the recording
+        assert not r["change_point"]["significant"] and "payload_change" not in [f["effect"] for f in r["findings"]]
     # the written parameter file is the model: it loads and reproduces the fitted held-out residual
     out = lab["root"] / f"out_{effect}" / "params.json"
     model = load_model(lab["urdf"], out)
@@ -145,6 +147,7 @@ def test_recording_that_matches_the_model_gives_no_findings(lab):
     rec = lab["record"]("none", [])
     r = run(lab, rec, "none")
     assert r["findings"] == [] and r["ambiguous"] == [] and r["collision_like_events"] == []
+    assert not r["change_point"]["significant"] and "late" not in r["data"]["split"]   # no payload change
     for j in r["joints"]:
         assert r["rmse_after"][j] == pytest.approx(r["rmse_before"][j])
         assert r["rmse_before"][j] < 2.0 * r["noise_in_band"][j]     # the residual is noise

@@ -643,7 +643,7 @@ def _change_finding(p, d, fmt):
     m = p["mass"]
     lo, hi = d.get("time_ci95", (NAN, NAN))
     half = max(p["time"] - lo, hi - p["time"]) if np.isfinite(lo) and np.isfinite(hi) else NAN
-    return (f"payload {'picked up' if m > 0 else 'put down'} at t = {fmt(p['time'], 's')} (± {fmt(half, 's')}) "
+    return (f"payload {'picked up' if m > 0 else 'put down'} at t = {p['time']:.5g} s (± {fmt(half, 's')}) "
             f"since the recording's start: {fmt(abs(m), 'kg')} at com ({', '.join(fmt(x) for x in p['com'])}) m on "
             f"the last link (before {fmt(d.get('mass_before', NAN), 'kg')}, after "
             f"{fmt(d.get('mass_after', NAN), 'kg')})")

@@ -14,13 +14,16 @@ and after"), so a constant payload error is not a change.
   on their sides (the least-squares break date, Bai 1997), over every gap between analysis rows that
   leaves at least :data:`TRIM` of the rows and :data:`MIN_SIDE` seconds on each side; cumulative sums
   make it one pass.
-* **Significance**: the sup-LM statistic (Andrews 1993) sup_k S_k' V_k^+ S_k, S_k the cumulative
-  scores of the no-change fit (one theta), V_k their HAC covariance under no change (Newey-West,
-  Bartlett kernel, the selection's bandwidth: :func:`.stats.bandwidth`), referred to the supremum of
-  a squared 4-dimensional standardised Brownian bridge ||B(l)||^2 / (l (1 - l)) over the same trimmed
-  range of the variance fraction l_k = tr(Omega^+ Omega_k) / 4 (simulated with a fixed seed,
-  :data:`N_SIM` paths). This treats the scores as stationary (V_k ~ l (1 - l) Omega), as they are for
-  a repeated excitation.
+* **Significance**: the sup-LM statistic (Andrews 1993; the score-CUSUM of Zeileis & Hornik 2007)
+  sup_k S_k' Omega^+ S_k / (l_k (1 - l_k)), S_k the cumulative scores of the no-change fit (one theta),
+  Omega their HAC long-run covariance (Newey-West, Bartlett kernel, the selection's bandwidth L:
+  :func:`.stats.bandwidth`), l_k = tr(Q^-1 Q_k) / 4 the information fraction, referred to the
+  supremum of ||B(l)||^2 / (l (1 - l)), B a 4-dimensional Brownian bridge, over the same trimmed range
+  of l (simulated with a fixed seed, :data:`N_SIM` paths). This treats the scores as stationary, as
+  they are for a repeated excitation. Its size on AR(1) noise (40 s at 100 Hz, 100 seeds, nominal 5 %):
+  1 %, 1 %, 8 % for correlation times 0.02, 0.1, 0.3 s; it over-rejects at 1 s (20 %) and 3 s (28 %),
+  where the Bartlett bandwidth is too short for the memory of the scores (tests/test_diagnose_payload_change.py
+  asserts the first two regimes).
 * **Interval**: Hansen's (2000) likelihood-ratio inversion, {tau : (S(tau) - S(tau_hat)) / sigma^2 <=
   eta^2 c}, c = -2 ln(1 - sqrt(0.95)) = 7.35, eta^2 = the long-run over the short-run variance of the
   scores along the change (autocorrelated residuals widen it); its hull, never narrower than the gap
@@ -40,9 +43,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import lfilter
 
-from .stats import bandwidth
+from .stats import bandwidth, long_run_cov
 
 #: trimming: each side of a change keeps at least this fraction of the rows ...
 TRIM = 0.05
@@ -91,21 +93,6 @@ def _pinv_quad(Q: np.ndarray, b: np.ndarray) -> np.ndarray:
     ridge = 1e-10 * np.trace(Q, axis1=-2, axis2=-1) / p + 1e-300
     x = np.linalg.solve(Q + ridge[..., None, None] * np.eye(p), b[..., None])[..., 0]
     return np.einsum("kp,kp->k", b, x)
-
-
-def _cumulative_hac(s: np.ndarray, seg: np.ndarray, L: int) -> np.ndarray:
-    """Omega_k = sum_{i, i' < k} kappa(|i - i'|) s_i s_i' (Bartlett, within each recording), (K + 1, p, p)."""
-    K, p = s.shape
-    inc = np.einsum("kp,kq->kpq", s, s)
-    kappa = np.concatenate([[0.0], 1.0 - np.arange(1, L + 1) / (L + 1)])
-    D = np.zeros_like(s)
-    for g in np.unique(seg):                  # D_i = sum_l kappa_l s_{i-l}, the same recording's past
-        m = seg == g
-        D[m] = lfilter(kappa, [1.0], s[m], axis=0)
-    inc += np.einsum("kp,kq->kpq", s, D) + np.einsum("kp,kq->kpq", D, s)
-    out = np.zeros((K + 1, p, p))
-    out[1:] = np.cumsum(inc, axis=0)
-    return out
 
 
 @lru_cache(maxsize=4)
@@ -195,20 +182,26 @@ def scan(t: np.ndarray, seg: np.ndarray, A: np.ndarray, r: np.ndarray, w: np.nda
 
 
 def _sup_lm(X, y, Qc, Qinv, b, seg, ks, min_lag: int) -> tuple[float, float]:
-    """(sup-LM, p): the no-change fit's cumulative scores S_k, HAC covariance V_k under no change,
-    sup_k S_k' V_k^+ S_k against the simulated Brownian-bridge null on the same variance-fraction range."""
+    """(sup-LM, p): the no-change fit's cumulative scores S_k standardised by their HAC long-run
+    covariance Omega (Newey-West, Bartlett, :func:`.stats.bandwidth`; summed over recordings),
+    LM_k = S_k' Omega^-1 S_k / (l_k (1 - l_k)) (the score-CUSUM of Zeileis & Hornik 2007, Andrews' sup-LM
+    under stationary scores), l_k = tr(Q^-1 Q_k) / p the information fraction, over the splits with
+    TRIM <= l_k <= 1 - TRIM, against the simulated Brownian-bridge null on the same range of l.
+    (The exact finite-sample variance of S_k, or a variance fraction from cumulative HAC sums, is a
+    difference of nearly equal HAC estimates near the ends and blows up there.)"""
     p = X.shape[2]
+    lam = np.einsum("pq,kqp->k", Qinv, Qc[ks]) / p
+    inside = (lam >= TRIM) & (lam <= 1 - TRIM)
+    if not inside.any():
+        return float("nan"), 1.0
+    ks, lam = ks[inside], lam[inside]
     u0 = y - np.einsum("kmp,p->km", X, Qinv @ b)
     s = np.einsum("kmp,km->kp", X, u0)
-    Om = _cumulative_hac(s, seg, bandwidth(s, min_lag))
-    Omega = Om[-1]
+    L = bandwidth(s, min_lag)
+    Om = sum(long_run_cov(s[seg == g], L) for g in np.unique(seg))
     Sc = np.concatenate([np.zeros((1, p)), np.cumsum(s, axis=0)])[ks]
-    P = Qc[ks] @ Qinv                                              # Q_k Q^-1
-    Omk = Om[ks]
-    Pt = np.swapaxes(P, 1, 2)
-    V = Omk - Omk @ Pt - P @ Omk + P @ Omega @ Pt
-    stat = float(np.max(_pinv_quad(V, Sc)))
-    lam = np.einsum("pq,kqp->k", np.linalg.pinv(Omega, rcond=1e-8, hermitian=True), Omk) / p
+    lm = np.einsum("kp,pq,kq->k", Sc, np.linalg.pinv(Om, rcond=1e-8, hermitian=True), Sc) / (lam * (1 - lam))
+    stat = float(np.max(lm))
     sups = null_sups(float(lam.min()), float(lam.max()), p)
     return stat, float((np.sum(sups >= stat) + 1) / (len(sups) + 1))
 
@@ -297,6 +290,6 @@ def summary_line(result: dict) -> str:
             lo, hi = d.get("time_ci95", (p["time"], p["time"]))
             half = max(p["time"] - lo, hi - p["time"])
             how = "picked up" if p["mass"] > 0 else "put down"
-            return (f"A change during the recording: {abs(p['mass']):.3g} kg {how} at t = {p['time']:.4g} s "
+            return (f"A change during the recording: {abs(p['mass']):.3g} kg {how} at t = {p['time']:.5g} s "
                     f"(± {half:.2g} s) since the recording's start. ")
     return ""
