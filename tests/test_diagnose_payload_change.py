@@ -95,7 +95,8 @@ def _check_change_found(lab, arm, r, rec, true_time):
     print(f"\n[{arm}] {first['explanation']}\n  summary: {r['summary'][:160]}\n  held-out RMSE "
           + ", ".join(f"{j} {r['rmse_before'][j]:.3g} -> {r['rmse_after'][j]:.3g}" for j in r["joints"])
           + f"\n  change point (all rows): {r['change_point']['time']:.5g} s, sup-LM {r['change_point']['sup_lm']:.4g}, "
-            f"p {r['change_point']['p']:.2g}; split: {r['data']['split']}")
+            f"p {r['change_point']['p']:.2g}; split: {r['data']['split']}; params file reproduces the fit to "
+            f"{r['check_params_file']['max_abs_difference']:.2g} N·m")
     assert first["effect"] == "payload_change", [f["explanation"] for f in r["findings"]]
     assert abs(p["time"] - true_time) <= TIME_TOL
     lo, hi = first["uncertainty"]["time"]["ci95"]

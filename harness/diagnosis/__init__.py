@@ -3,6 +3,7 @@
 pipeline.py  recordings -> diagnosis.json, params.json, report.md (the entry point)
 signals.py   recordings -> filtered, decimated analysis rows, fit/held-out split, noise level
 library.py   the nominal residual and the candidate library (named regressor groups per effect)
+change.py    when the payload changed: change-point scan, its test and interval, the split at a late change
 stats.py     HAC long-run variance, Diebold-Mariano and forecast-encompassing tests, sandwich covariance
 fitting.py   weighted least squares of candidates (grid + refine for nonlinear parameters, payload NLS)
 uncertainty.py HAC sandwich parameter uncertainty, rule (e): is a magnitude resolved
