@@ -261,6 +261,12 @@ def test_plant_changes_the_link_and_the_observer_carrying_the_change_has_no_resi
     assert big[k] > 2.0 and np.all(small <= 0.05 * big[k])
     assert np.abs(r_true[onset]).max() < 0.1 * big[k]                  # the transient at the change
     np.testing.assert_allclose(r_true[before], r_nom[before], atol=1e-12)   # nothing changes before it
+    # identify's model terms honour the change: tau + C^T qd - G - dp/dt (the friction it would see) is ~0
+    from cobot_observer.identify.data import momentum_terms
+    for mod, limit in ((truth, 0.05 * big[k]), (nom, None)):
+        p, b = momentum_terms(mod, q, qd, t)
+        y = np.sqrt(np.mean((tau + b - np.gradient(p, t, axis=0))[steady] ** 2, axis=0))
+        assert (y[k] < limit) if limit else (y[k] > 0.5 * big[k]), (y[k], big[k])
     # the plant's DART body: +1.2 kg from 4 s on, off again after a reset
     plant = Plant(truth)
     body = plant.arm.skel.getJoint(truth.joint_names[-1]).getChildBodyNode()

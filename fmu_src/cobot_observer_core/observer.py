@@ -57,7 +57,7 @@ from .flags import FlagSettings, FlagState, standstill_weight
 from .filters import DelayLine, LowPass, foh_coefficients, lowpass_offline, same_step
 from .model import ArmModel
 from .observer_kalman import KalmanState, kalman_step
-from .payload_change import momentum_shift
+from .payload_change import momentum_shift, terms_batch
 
 
 #: payload_change: a prefiltered step this close to 1 counts as 1 (the model after the change alone)
@@ -313,20 +313,10 @@ class MomentumObserver:
 
     def terms_batch(self, t: np.ndarray, t_rel: np.ndarray, qf: np.ndarray, qdf: np.ndarray):
         """:meth:`_terms` over a stretch of rows (N, n) from a fresh start (the offline path)."""
-        p, b = self.dynamics.observer_terms_batch(qf, qdf)
-        if self.change_time is None or not np.any(t_rel >= self.change_time):
-            return p, b
-        step = t_rel >= self.change_time
-        phi = lowpass_offline(t, step[:, None].astype(float), self.filter.tau)[:, 0]
-        k = int(np.argmax(step))                     # first row of the change
-        lo = max(k - 1, 0)
-        pa, ba = self.dynamics_after.observer_terms_batch(qf[lo:], qdf[lo:])
-        shift = pa[0] - p[k - 1] if k > 0 else np.zeros(self.n)
-        pa, ba, ph = pa[k - lo:], ba[k - lo:], phi[k:, None]
-        full = ph >= PHI_ONE
-        p[k:] = np.where(full, pa - shift, p[k:] + ph * (pa - p[k:] - shift))
-        b[k:] = np.where(full, ba, b[k:] + ph * (ba - b[k:]))
-        return p, b
+        phi = None
+        if self.change_time is not None and np.any(t_rel >= self.change_time):
+            phi = lowpass_offline(t, (t_rel >= self.change_time)[:, None].astype(float), self.filter.tau)[:, 0]
+        return terms_batch(self.dynamics, self.dynamics_after, self.change_time, t_rel, qf, qdf, phi, PHI_ONE)
 
     @property
     def standstill_margin(self) -> np.ndarray:

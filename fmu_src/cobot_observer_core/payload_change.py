@@ -105,3 +105,25 @@ def changed_dynamics(dyn, mass: float, com):
 def momentum_shift(before, after_dyn, q, qd) -> np.ndarray:
     """p_after - p_before at (q, qd): what the observer subtracts from the momentum from the change on."""
     return after_dyn.observer_terms(q, qd)[0] - before.observer_terms(q, qd)[0]
+
+
+def terms_batch(before, after_dyn, change_time: float | None, t_rel, q, qd, phi=None, phi_one: float = 1.0 - 1e-12):
+    """(p, C^T qd - G) over rows (N, n) from a fresh start, with a payload_change at ``change_time``
+    (None: none): the changed model from it on, the momentum kept continuous (its jump p_after - p_before
+    at the last row before the change subtracted). ``phi`` (N,): the weight of the changed model (the
+    observer's prefiltered step), default the step itself; a weight >= ``phi_one`` counts as 1."""
+    p, b = before.observer_terms_batch(q, qd)
+    t_rel = np.asarray(t_rel, dtype=float)
+    if change_time is None or not np.any(t_rel >= change_time):
+        return p, b
+    step = t_rel >= change_time
+    phi = step.astype(float) if phi is None else np.asarray(phi, dtype=float)
+    k = int(np.argmax(step))                     # first row of the change
+    lo = max(k - 1, 0)
+    pa, ba = after_dyn.observer_terms_batch(q[lo:], qd[lo:])
+    shift = pa[0] - p[k - 1] if k > 0 else np.zeros(p.shape[1])
+    pa, ba, ph = pa[k - lo:], ba[k - lo:], phi[k:, None]
+    full = ph >= phi_one
+    p[k:] = np.where(full, pa - shift, p[k:] + ph * (pa - p[k:] - shift))
+    b[k:] = np.where(full, ba, b[k:] + ph * (ba - b[k:]))
+    return p, b

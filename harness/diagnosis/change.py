@@ -81,7 +81,7 @@ class Scan:
         return float(self.theta_after[0] - self.theta_before[0])
 
     def as_dict(self) -> dict:
-        return {"time": self.time, "ci95": list(self.interval), "resolution": self.resolution,
+        return {"time": float(self.time), "ci95": [float(x) for x in self.interval], "resolution": self.resolution,
                 "sup_lm": self.stat, "p": self.p, "mass_before": float(self.theta_before[0]),
                 "mass_after": float(self.theta_after[0]), "mass_change": self.mass_change,
                 "eta2": self.eta2, "rows_before": self.rows_before, "rows_after": self.rows_after}

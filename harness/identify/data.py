@@ -36,6 +36,7 @@ import numpy as np
 from cobot_observer_core import ArmModel, load_model, run_offline
 from cobot_observer_core.filters import delay_offline, foh_coefficients
 from cobot_observer_core.friction import branch_weights
+from cobot_observer_core.payload_change import terms_batch
 
 from ..recording import Recording
 
@@ -124,14 +125,13 @@ def _corrected(model: ArmModel, rec: Recording):
     return q, qd, tau
 
 
-def momentum_terms(model: ArmModel, q, qd) -> tuple[np.ndarray, np.ndarray]:
-    """p = M(q) qd and C^T(q, qd) qd - G(q) per sample (the observer's terms, eq. 10)."""
-    dyn = model.dynamics
-    p = np.empty_like(q)
-    b = np.empty_like(q)
-    for k in range(len(q)):
-        p[k], b[k] = dyn.observer_terms(q[k], qd[k])
-    return p, b
+def momentum_terms(model: ArmModel, q, qd, t_rel=None) -> tuple[np.ndarray, np.ndarray]:
+    """p = M(q) qd and C^T(q, qd) qd - G(q) per sample (the observer's terms, eq. 10); with a
+    payload_change the changed model from its time on (``t_rel`` [s] since the recording's start), the
+    momentum kept continuous across it (payload_change.terms_batch)."""
+    t_rel = np.zeros(len(q)) if t_rel is None else t_rel
+    return terms_batch(model.dynamics, model.dynamics_after, model.change_time(), t_rel,
+                       np.asarray(q, dtype=float), np.asarray(qd, dtype=float))
 
 
 def signals(model: ArmModel, rec: Recording, s: Settings) -> Signals:
@@ -140,7 +140,7 @@ def signals(model: ArmModel, rec: Recording, s: Settings) -> Signals:
     q, qd, tau = _corrected(model, rec)
     n, tl = model.n, s.filter_tau
     if s.method == "model":
-        p, b = momentum_terms(model, q, qd)
+        p, b = momentum_terms(model, q, qd, t - t[0])
         f = zero_phase_lowpass(t, np.hstack([q, qd, tau + b, p]), tl)
         qf, qdf = f[:, :n], f[:, n:2 * n]
         y = f[:, 2 * n:3 * n] - np.gradient(f[:, 3 * n:], t, axis=0)
