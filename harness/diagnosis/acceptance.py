@@ -37,7 +37,7 @@ def dissipation(ctx, fit, j: int) -> tuple[float, float]:
     rows = ds.valid
     tau_f = ctx.model.friction_torque(ds.q, ds.qd)[:, j].copy()
     for t, c in zip(fit.terms, fit.contrib):
-        if fx.EFFECTS[t.cand.effect].kind == "friction" and t.cand.joint == j:
+        if c is not None and fx.EFFECTS[t.cand.effect].kind == "friction" and t.cand.joint == j:
             tau_f += c[:, j]
     tf, qd = tau_f[rows], ds.qd[rows, j]
     P = float(np.mean(tf * qd))

@@ -53,6 +53,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from cobot_observer_core import effects as fx
 
 from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_p, stability_problem
 from .profile import TOP, adopt, polish, rerank
@@ -217,6 +218,12 @@ class Selector:
         own = cand.joints
         floor_ok = any(self.practical(before[j], after[j], j) for j in own)
         fit.pred = new
+        # keep only the torques a trial is judged on (its own; friction on its joints for rule (c')): a cached
+        # trial holding every model term's (N, n) torque cost gigabytes on a long recording
+        Js = set(J.tolist())
+        last = len(fit.contrib) - 1
+        fit.contrib = [c if k == last or (t.cand.joint in Js and fx.EFFECTS[t.cand.effect].kind == "friction")
+                       else None for k, (t, c) in enumerate(zip(fit.terms, fit.contrib))]
         tr = Trial(cand, fit, before, after, float(d.mean()), d, stat, p, p_dm, floor_ok, fit.physical())
         tr.r0, tr.r1, tr.J = r0, r1, J
         tr.pred_before = pred_cur          # what the trial is compared with (rule (d'))
