@@ -205,6 +205,15 @@ class RigidBodyModel:
         """M qdd + C qd + G with rotor inertia (the rigid-body part of eq. 1)."""
         return pin.rnea(self.model, self.data, q, qd, qdd) + self.rotor_inertia * qdd
 
+    def state_jacobian(self, q, qd, qdd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(d tau/d q, d tau/d qd, d tau/d qdd) of :meth:`inverse_dynamics`, each (n, n) [torque, state]
+        (pinocchio's analytical RNEA derivatives; Carpentier & Mansard 2018)."""
+        m, d = self.model, self.data
+        pin.computeRNEADerivatives(m, d, q, qd, qdd)
+        M = np.triu(d.M) + np.triu(d.M, 1).T
+        M[self._diag] += self.rotor_inertia
+        return d.dtau_dq.copy(), d.dtau_dv.copy(), M
+
     def frame_jacobian(self, q: np.ndarray, frame: str, point=None) -> np.ndarray:
         """6 x n world-aligned Jacobian of a point fixed in ``frame`` (default its origin)."""
         if not self.model.existFrame(frame):

@@ -11,10 +11,14 @@ Sign conventions (torques at the joint, N*m, the paper's eq. 1):
 friction effects add to tau_f; ``rotor_inertia`` adds I*qdd (M's diagonal);
 ``payload`` changes the last link's inertia, ``link_inertial`` replaces one link's; measurement effects describe how
 the *measured* torque differs from tau_d:
-    tau_meas(t) = scale * tau_d(t - delay) + offset.
+    tau_meas(t) = scale * [L tau_d](t - delay) + offset,   L = 1/(T s + 1) (torque_lag)
+(delay < 0: the measured motion lags instead, q_meas(t) = q(t + delay)), and how the measured angle
+differs from the joint's (sensing.py): q_meas = q + offset + tau_J / stiffness (joint_offset,
+joint_compliance).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -44,14 +48,17 @@ class ModelParts:
     torque_scale: np.ndarray | None = None
     time_delay: np.ndarray | None = None
     notes: list[str] = field(default_factory=list)
+    sensing: object = None   # sensing.Sensing: encoder offsets, compliances, torque lags (sensing.py)
 
     def __post_init__(self):
+        from .sensing import Sensing
         n = self.n
         self.friction = [[] for _ in range(n)]
         self.plant_only = [[] for _ in range(n)]
         self.signal_friction = [[] for _ in range(n)]
         self.rotor_inertia, self.torque_offset = np.zeros(n), np.zeros(n)
         self.torque_scale, self.time_delay = np.ones(n), np.zeros(n)
+        self.sensing = Sensing.none(n)
 
 
 @dataclass
@@ -68,6 +75,9 @@ class RegressorContext:
     tau_meas: np.ndarray | None = None         # measured joint torque (filtered; load_dependent_friction)
     t: np.ndarray | None = None                # (N,) [s] since the recording's start (friction_drift)
     body_regressor: Callable[[int], np.ndarray] | None = None  # joint index -> (N, n, 10) of its body
+    #: () -> (d tau/d q, d tau/d qd, d tau/d qdd), each (N, n, n) [row, torque, state] (sensing.py)
+    state_jacobian: Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+    tau_meas_rates: tuple[np.ndarray, np.ndarray] | None = None  # d/dt, d2/dt2 of tau_meas (joint_compliance)
 
 
 @dataclass(frozen=True)
@@ -91,9 +101,12 @@ class Diagnosis:
     group: the diagnosis library's candidate class (linear_friction, stribeck, rotor_inertia,
         payload, offset, scale, delay; load_friction, drift: harness/diagnosis/library_friction.py);
         per_joint: one candidate per joint, else one for the arm;
-    varies_with: the variable of its "residual vs ..." plot ("qd", "q" or "t");
+    varies_with: the variable of its "residual vs ..." plot ("qd", "q", "t" or "tau");
     nonnegative: parameters that must be >= 0 for a fit to count as physical;
     simpler_than: effects of which it is a limiting case (preferred unless those are significantly better);
+    equivalent_to: effects it equals on slow motion (the same first-order expansion, e.g. a delay and a
+        lag): preferred over them like ``simpler_than`` unless they are significantly better, and a
+        finding that the data cannot tell from them says so with ``equivalence(p, fmt)``'s words;
     changes: parameters reported as change_<p> against the nominal value (or the neutral default);
     amplitudes: (name, (a, b)): harmonic amplitudes hypot(a, b) reported with their std;
     motions: what to do to tell it apart from look-alikes;
@@ -106,11 +119,13 @@ class Diagnosis:
     varies_with: str = "qd"
     nonnegative: tuple[str, ...] = ()
     simpler_than: tuple[str, ...] = ()
+    equivalent_to: tuple[str, ...] = ()
     changes: tuple[str, ...] = ()
     amplitudes: tuple[tuple[str, tuple[str, str]], ...] = ()
     motions: tuple[Motion, ...] = ()
     finding: Callable[..., str] | None = None
     parameters: Callable[..., str] | None = None
+    equivalence: Callable[..., str] | None = None
 
 
 @dataclass(frozen=True)
@@ -582,16 +597,27 @@ register(Measurement(
         finding=lambda p, d, fmt: (f"torque gain error, measured = {p['scale']:.4g} × model torque (a "
                                    f"sensor/drive gain, or link inertial parameters off by about that factor)"),
         parameters=lambda p, unc, fmt, pm: pm("scale"))))
+def _delay_finding(p, d, fmt):
+    ms = fmt(abs(p["delay"]) * 1e3, "ms")
+    return (f"torque measurement lags the motion by {ms}" if p["delay"] >= 0
+            else f"measured motion lags the torque by {ms} (the encoders' signal is late)")
+
+
 register(Measurement(
-    "time_delay", ("delay",), {"delay": "s"}, "measured torque lags the motion by delay",
-    kind="measurement", target="time_delay", compiled=False, bounds={"delay": (0.0, 10.0)}, default={"delay": 0.0},
+    "time_delay", ("delay",), {"delay": "s"},
+    "measured torque lags the motion by delay (delay < 0: the measured motion lags the torque by -delay)",
+    kind="measurement", target="time_delay", compiled=False, bounds={"delay": (-10.0, 10.0)}, default={"delay": 0.0},
     diagnosis=Diagnosis(
-        "delay", per_joint=False,
+        "delay", per_joint=False, equivalent_to=("torque_lag",),
         motions=(Motion(70, "excite with faster motion (higher harmonics), where a lag and an inertia "
                             "differ"),),
-        finding=lambda p, d, fmt: f"torque measurement lags the motion by {fmt(p['delay'] * 1e3, 'ms')}",
+        finding=_delay_finding,
         parameters=lambda p, unc, fmt, pm: (f"delay = {fmt(p['delay'] * 1e3)} ± "
-                                            f"{fmt(unc.get('delay', NAN) * 1e3)} ms"))))
+                                            f"{fmt(unc.get('delay', NAN) * 1e3)} ms"),
+        equivalence=lambda p, fmt: (f"on this motion it is equally a first-order lag of the torque signal "
+                                    f"with time constant {fmt(p['delay'] * 1e3, 'ms')} (delay ≡ lag at low "
+                                    f"frequency: both are tau − T·dtau/dt to first order)"
+                                    if p["delay"] > 0 else ""))))
 
 
 # ---------------------------------------------------------------------------
@@ -708,3 +734,62 @@ def get(name: str, where: str = "parameter file") -> Effect:
         return EFFECTS[name]
     except KeyError:
         raise ModelError(f"{where}: unknown effect '{name}' (known: {', '.join(EFFECTS)})") from None
+
+
+# ---------------------------------------------------------------------------
+# Sensing errors: the encoders' angle and the torque signal (sensing.py: the measurement models; the
+# observer's numpy step corrects them, the kernel does not)
+# ---------------------------------------------------------------------------
+from .sensing import JointCompliance, JointOffset, TorqueLag  # noqa: E402  (needs the classes above)
+
+#: what tells an encoder offset, a compliance and a link inertial apart (they all bend the gravity torques)
+_SENSING_MOTIONS = (
+    Motion(32, "hold {j} at the same angles under different loads (another payload, or the joints beyond it "
+               "folded differently): an encoder offset shifts the angle by the same amount at every load, a "
+               "compliance by an amount proportional to the joint's torque", ("joint_offset", "joint_compliance")),
+    Motion(34, "hold poses where {j}'s own gravity torque is small but the links beyond it are loaded, and "
+               "poses where it is large: a compliance deflects in proportion to {j}'s torque, a link inertial "
+               "changes the gravity torques of the joints before that link at any load of {j}",
+           ("link_inertial", "payload", "torque_scale")),
+    Motion(36, "move {j} alone over its range with the other joints held: an encoder offset shifts the whole "
+               "gravity pattern of the joints before and at {j} along q[{j}], a link inertial scales it",
+           ("link_inertial", "torque_offset", "position_ripple")),
+)
+
+register(JointOffset(
+    "joint_offset", ("offset",), {"offset": "rad"}, "encoder zero error: measured angle = angle + offset",
+    kind="measurement", field="offset", nonlinear=("offset",), compiled=False,
+    bounds={"offset": (-math.pi, math.pi)}, default={"offset": 0.0},
+    diagnosis=Diagnosis(
+        "joint_offset", changes=("offset",), varies_with="q", motions=_SENSING_MOTIONS,
+        finding=lambda p, d, fmt: (f"encoder zero offset, the measured angle is "
+                                   f"{fmt(d.get('change_offset', p['offset']), 'rad')} "
+                                   f"({fmt(math.degrees(d.get('change_offset', p['offset'])), '°')}) off the "
+                                   f"true one: it bends the gravity torques of this joint and the joints before it"),
+        parameters=lambda p, unc, fmt, pm: pm("offset"))))
+register(JointCompliance(
+    "joint_compliance", ("stiffness",), {"stiffness": "N.m/rad"},
+    "compliant transmission seen by a motor-side encoder: measured angle = angle + joint torque / stiffness",
+    kind="measurement", field="compliance", nonlinear=("stiffness",), compiled=False,
+    bounds={"stiffness": (1e-9, 1e12)}, default={"stiffness": math.inf},
+    diagnosis=Diagnosis(
+        "joint_compliance", varies_with="tau", motions=_SENSING_MOTIONS,
+        finding=lambda p, d, fmt: (f"compliant transmission behind the encoder, stiffness "
+                                   f"{fmt(p['stiffness'], 'N·m/rad')}: the measured angle is off the link's by "
+                                   f"the joint torque / stiffness, up to {fmt(d.get('deflection_max', NAN), 'rad')} "
+                                   f"here (it grows with the torque; an encoder offset would not)"),
+        parameters=lambda p, unc, fmt, pm: pm("stiffness"))))
+register(TorqueLag(
+    "torque_lag", ("time_constant",), {"time_constant": "s"},
+    "first-order lag of the torque signal: measured torque = 1/(time_constant s + 1) torque",
+    kind="measurement", field="lag", nonlinear=("time_constant",), compiled=False,
+    bounds={"time_constant": (0.0, 10.0)}, default={"time_constant": 0.0},
+    diagnosis=Diagnosis(
+        "lag", per_joint=False,
+        motions=(Motion(68, "excite with faster motion (higher harmonics): a lag attenuates and shifts the torque "
+                            "by a frequency-dependent phase, a delay shifts it by the same time at every frequency",
+                        ("time_delay",)),),
+        finding=lambda p, d, fmt: (f"torque signal lags through a first-order filter, time constant "
+                                   f"{fmt(p['time_constant'] * 1e3, 'ms')}"),
+        parameters=lambda p, unc, fmt, pm: (f"time_constant = {fmt(p['time_constant'] * 1e3)} ± "
+                                            f"{fmt(unc.get('time_constant', NAN) * 1e3)} ms"))))

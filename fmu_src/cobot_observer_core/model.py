@@ -166,6 +166,14 @@ class ArmModel:
     signal_friction: list[list[tuple[fx.Effect, dict]]] = field(default_factory=list)
     #: joint index -> corrected inertial of its child link (mass, com, inertia six or None): ``link_inertial``
     link_inertials: dict = field(default_factory=dict)
+    #: encoder offsets, compliances, torque lags (sensing.Sensing; None: none): joint_offset, joint_compliance,
+    #: torque_lag
+    sensing: object = None
+
+    def __post_init__(self):
+        if self.sensing is None:
+            from .sensing import Sensing
+            self.sensing = Sensing.none(len(self.joint_names))
 
     @property
     def n(self) -> int:
@@ -248,7 +256,7 @@ class ArmModel:
 
     def has_measurement_effects(self) -> bool:
         return bool(np.any(self.torque_offset) or np.any(self.torque_scale != 1.0)
-                    or np.any(self.time_delay))
+                    or np.any(self.time_delay) or (self.sensing is not None and self.sensing.any()))
 
 
 def load_model(urdf_path: str | Path, params: Params | str | Path | None = None) -> ArmModel:
@@ -319,7 +327,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         effort_limit=np.array([u.effort if u else np.inf for u in lim]),
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
         settings=settings, sources=sources, plant_only_friction=plant_only,
-        signal_friction=parts.signal_friction, link_inertials=parts.link_inertials)
+        signal_friction=parts.signal_friction, link_inertials=parts.link_inertials, sensing=parts.sensing)
     settings.standstill_margin = (arm.static_friction_level() if obs["standstill_margin"] == "auto"
                                   else np.array(per_joint(obs["standstill_margin"], names,
                                                           "standstill_margin")))

@@ -26,11 +26,16 @@ Observer types (``observer.type``): "momentum" is the update above; "kalman" rep
 Kalman momentum observer of observer_kalman.py (same inputs p, beta; r' is its disturbance estimate).
 
 Signal chain per sample (the same functions serve the FMU and the offline path):
-  1. measurement correction: tau <- (tau - offset)/scale; q, qd delayed by time_delay
+  1. measurement correction: tau <- (tau - offset)/scale; q, qd delayed by time_delay (a negative
+     time_delay delays tau instead: the measured motion lags); then the encoders' errors
+     (sensing.py): q <- q - joint_offset - tau/stiffness, qd <- qd - (dtau/dt)/stiffness
+     (joint_compliance; dtau/dt the backward difference of the corrected torque)
   2. friction estimate tau_f_hat on raw (default) or prefiltered q, qd (the effects of the joint
      torque and of time, signal_friction.py, on the corrected tau of step 1, raw or prefiltered
      alike, and on t - the first sample's time)
-  3. prefilter Q(s) = 1/(tau s + 1) on q, qd and tau - tau_f_hat (eq. 19)
+  3. prefilter Q(s) = 1/(tau s + 1) on q, qd and tau - tau_f_hat (eq. 19); a torque_lag T is undone
+     by a lead inside it, Q (T s + 1) tau = y + T (u - y)/tau_f on the torque's own channel (exact:
+     sensing.lead; the raw friction of the joint torque still sees the lagged torque)
   4. p and C^T qd - G from the model on the filtered q, qd
   5. the update above; r = K r'; flags |r_i| > threshold_i + standstill widening
 
@@ -57,6 +62,7 @@ from .flags import FlagSettings, FlagState, standstill_weight
 from .filters import DelayLine, LowPass, foh_coefficients, same_step
 from .model import ArmModel
 from .observer_kalman import KalmanState, kalman_step
+from .sensing import lead
 
 
 @dataclass
@@ -115,14 +121,20 @@ class MomentumObserver:
         self._signal = model.has_signal_friction()   # friction of (qd, tau, t): numpy step only
         self.t_origin: float | None = None           # first sample's time: friction_drift's t = 0
         self.friction_on_raw = s.friction_velocity == "raw"
-        self.filter = LowPass(s.filter_tau, 3 * self.n)
-        self._delay = DelayLine(np.tile(model.time_delay, 2)) if np.any(model.time_delay) else None
-        self._u = np.zeros(3 * self.n)
+        self.sensing = model.sensing
+        self._sense_motion = model.sensing.motion()     # encoder offset / compliance: correct q, qd
+        self._lag = model.sensing.lag if np.any(model.sensing.lag) else None   # torque_lag: lead on tau
+        self._width = (4 if self._lag is not None else 3) * self.n   # the lag's lead needs Q tau alone
+        self.filter = LowPass(s.filter_tau, self._width)
+        d = model.time_delay        # > 0: the torque lags, delay q and qd; < 0: the motion lags, delay tau
+        self._delay = (DelayLine(np.concatenate([np.maximum(d, 0), np.maximum(d, 0), np.maximum(-d, 0)]))
+                       if np.any(d) else None)
+        self._u = np.zeros(self._width)
         self.flag_state = FlagState(self.n)
         self.reset()
 
     def set_filter_tau(self, tau: float) -> None:
-        self.filter = LowPass(tau, 3 * self.n)
+        self.filter = LowPass(tau, self._width)
 
     def reset(self, keep_origin: bool = False) -> None:
         """Fresh state; ``keep_origin``: the restart after a backwards time jump, still the same
@@ -140,6 +152,7 @@ class MomentumObserver:
         self.kalman = KalmanState(n)
         self.r = np.zeros(n)
         self.tau_f = np.zeros(n)
+        self.tau_c_prev: np.ndarray | None = None    # the last corrected torque (compliance rate, lead)
         self.collision = np.zeros(n, dtype=bool)
         self.contact = np.zeros(n, dtype=bool)
         self.qd_filtered = np.zeros(n)
@@ -226,22 +239,35 @@ class MomentumObserver:
             self.t_origin = t
         t_rel = t - self.t_origin
         if self._delay is not None:
-            qqd = self._delay(t, np.concatenate([q, qd]))  # align motion with lagging torque
-            q, qd = qqd[:n], qqd[n:]
+            x = self._delay(t, np.concatenate([q, qd, tau_c]))  # align motion and torque
+            q, qd, tau_c = x[:n], x[n:2 * n], x[2 * n:]
         h = 0.0 if self.t_prev is None else t - self.t_prev
+        tau_prev = None
+        if self._sense_motion or self._lag is not None:
+            tau_prev, self.tau_c_prev = self.tau_c_prev, np.array(tau_c, dtype=float)
+            if self._sense_motion:
+                rate = np.zeros(n) if tau_prev is None or not h > 0 else (tau_c - tau_prev) / h
+                q, qd = self.sensing.true_motion(q, qd, tau_c, rate)
         u = self._u
         u[:n], u[n:2 * n] = q, qd
         if self.friction_on_raw:
             self.tau_f = self._friction(q, qd, t_rel, tau_c)
-            u[2 * n:] = tau_c - self.tau_f
+            u[2 * n:3 * n] = tau_c - self.tau_f
+            if self._lag is not None:
+                u[3 * n:] = tau_c
             y = self.filter(u, h)
-            qf, qdf, net = y[:n], y[n:2 * n], y[2 * n:]
+            qf, qdf, net = y[:n], y[n:2 * n], y[2 * n:3 * n]
+            if self._lag is not None:     # + Q (T s) tau: the lead on the torque's own channel
+                net = net + lead(y[3 * n:], tau_c, tau_prev, h or None, self._lag, self.filter.tau) - y[3 * n:]
         else:
-            u[2 * n:] = tau_c
+            u[2 * n:3 * n] = tau_c
             y = self.filter(u, h)
             qf, qdf = y[:n], y[n:2 * n]
-            self.tau_f = self._friction(qf, qdf, t_rel, y[2 * n:])
-            net = y[2 * n:] - self.tau_f
+            yt = y[2 * n:3 * n]
+            if self._lag is not None:
+                yt = lead(yt, tau_c, tau_prev, h or None, self._lag, self.filter.tau)
+            self.tau_f = self._friction(qf, qdf, t_rel, yt)
+            net = yt - self.tau_f
         p, b = self.dynamics.observer_terms(qf, qdf)
         beta = net + b
         if self.type == "kalman":
@@ -313,6 +339,7 @@ class MomentumObserver:
                 "fault": self.fault, "fault_reason": self.fault_reason,
                 "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
                 "restart_after": self._restart_after, "t_origin": self.t_origin,
+                "tau_c_prev": None if self.tau_c_prev is None else self.tau_c_prev.tolist(),
                 "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h,
                 "type": self.type, "kalman": self.kalman.get_state(),
                 "kalman_settings": [self.kalman_torque_noise.tolist(), self.kalman_momentum_noise.tolist(),
@@ -355,3 +382,5 @@ class MomentumObserver:
         self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"])
         self._restart_after = s["restart_after"]
         self.t_origin = s.get("t_origin")
+        prev = s.get("tau_c_prev")
+        self.tau_c_prev = None if prev is None else np.array(prev, dtype=float)

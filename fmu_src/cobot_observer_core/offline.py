@@ -19,6 +19,7 @@ from .flags import offline_flags
 from .model import ArmModel
 from .observer import MomentumObserver, ObserverResult
 from .observer_kalman import kalman_offline
+from .sensing import backward_rate, lead
 
 
 def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
@@ -123,6 +124,20 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     return ObserverResult(t, **out)
 
 
+def corrected_signals(model: ArmModel, t, q, qd, tau) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The observer's step 1 over whole columns: tau <- (tau - offset)/scale, the motion (time_delay > 0)
+    or the torque (< 0) delayed to align them, then q, qd corrected for the encoders' errors
+    (joint_offset, joint_compliance on the aligned torque and its backward difference)."""
+    tau_c = (np.asarray(tau, dtype=float) - model.torque_offset) / model.torque_scale
+    d = model.time_delay
+    if np.any(d):
+        q, qd = delay_offline(t, q, np.maximum(d, 0)), delay_offline(t, qd, np.maximum(d, 0))
+        tau_c = delay_offline(t, tau_c, np.maximum(-d, 0))
+    if model.sensing.motion():
+        q, qd = model.sensing.true_motion(q, qd, tau_c, backward_rate(t, tau_c))
+    return q, qd, tau_c
+
+
 def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float) -> ObserverResult:
     """One stretch of strictly increasing time from a fresh observer (``t_origin``: the recording's
     first time, friction_drift's t = 0, as the streaming observer keeps it across a restart)."""
@@ -131,19 +146,24 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
         obs.set_filter_tau(filter_tau)
     n = model.n
     q_raw = q
-    tau_c = obs._correct_torque(tau)
-    if np.any(model.time_delay):
-        q, qd = delay_offline(t, q, model.time_delay), delay_offline(t, qd, model.time_delay)
+    q, qd, tau_c = corrected_signals(model, t, q, qd, tau)
     ftau = obs.filter.tau
+    lag = obs._lag
+    prev = None if lag is None else np.vstack([tau_c[:1], tau_c[:-1]])   # the sample before (lead without Q)
+    h = None if lag is None else np.concatenate([[0.0], np.diff(t)])[:, None]
     if obs.friction_on_raw:
         tau_f = obs._friction(q, qd, t - t_origin, tau_c)
-        y = lowpass_offline(t, np.hstack([q, qd, tau_c - tau_f]), ftau)
-        qf, qdf, net = y[:, :n], y[:, n:2 * n], y[:, 2 * n:]
+        cols = [q, qd, tau_c - tau_f] + ([] if lag is None else [tau_c])
+        y = lowpass_offline(t, np.hstack(cols), ftau)
+        qf, qdf, net = y[:, :n], y[:, n:2 * n], y[:, 2 * n:3 * n]
+        if lag is not None:
+            net = net + _lead(y[:, 3 * n:], tau_c, prev, h, lag, ftau) - y[:, 3 * n:]
     else:
         y = lowpass_offline(t, np.hstack([q, qd, tau_c]), ftau)
         qf, qdf = y[:, :n], y[:, n:2 * n]
-        tau_f = obs._friction(qf, qdf, t - t_origin, y[:, 2 * n:])
-        net = y[:, 2 * n:] - tau_f
+        yt = y[:, 2 * n:] if lag is None else _lead(y[:, 2 * n:], tau_c, prev, h, lag, ftau)
+        tau_f = obs._friction(qf, qdf, t - t_origin, yt)
+        net = yt - tau_f
     N = len(t)
     p, beta = obs.dynamics.observer_terms_batch(qf, qdf)
     beta += net
@@ -175,3 +195,13 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
             force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
     return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
                           np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w)
+
+
+def _lead(y, u, u_prev, h, lag, filter_tau):
+    """sensing.lead over whole columns (h (N, 1), 0 at the first row: no derivative there)."""
+    if filter_tau > 0:
+        return lead(y, u, u_prev, None, lag, filter_tau)
+    out = np.array(u, dtype=float, copy=True)
+    ok = h[:, 0] > 0
+    out[ok] = u[ok] + lag * (u[ok] - u_prev[ok]) / h[ok]
+    return out

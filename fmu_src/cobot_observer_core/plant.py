@@ -2,7 +2,9 @@
 
 Physics is :class:`~.dart_arm.DartArm` (DART) with the *plant's* parameter
 file as the truth: its friction effects and rotor inertia act on the arm, and
-its torque_offset/torque_scale/time_delay effects shape the measured torque.
+its torque_offset/torque_scale/time_delay/torque_lag effects shape the measured torque,
+its joint_offset/joint_compliance (and a negative time_delay) the measured motion
+(:mod:`.sensing`); the controller and the dynamics see the true state.
 Friction is the sum of the file's basis laws (coulomb, viscous, Stribeck,
 eq. 17, ...: ``ArmModel.friction_torque``, blended across zero velocity) and
 its plant-only stick-slip laws (``lugre_friction``: ``ArmModel.plant_only_friction``,
@@ -29,6 +31,7 @@ import numpy as np
 from .dart_arm import DartArm
 from .model import ArmModel
 from .effects import CoggingTorque, StickSlipFriction
+from .sensing import lag_step
 from .stick_slip import StickSlip
 
 # trajectory kinds
@@ -227,7 +230,8 @@ class Plant:
         self.tau_d = np.zeros(n)
         self.stop_time: float | None = None
         self._measurement = model.has_measurement_effects()
-        self._has_delay = bool(np.any(model.time_delay))
+        self._has_delay = bool(np.any(model.time_delay > 0))
+        self._motion_delay = np.maximum(-model.time_delay, 0.0)   # a negative time_delay: the motion lags
         self.reset_state()
 
     def _friction_law(self):
@@ -262,6 +266,7 @@ class Plant:
         self._scale_time = 0.0       # trajectory time under a controlled stop
         self._r_dir = np.zeros(n)
         self._delay_buf: list = []
+        self._reset_sensing()
         self._obs_s = self._obs_sd = 0.0
         self.arm.set_obstacle_offset(0.0, 0.0)
         self._tau_valid_at = None
@@ -346,14 +351,15 @@ class Plant:
             # the torque commanded at the end of the previous step still holds (same state, same
             # time, no stop since): do not compute it twice
             if not (first and self._tau_valid_at == self.t):
-                self.tau_d = self.control(self.t)
+                self._set_drive(self.control(self.t))
             first = False
             self.arm.step(self.tau_d, dt)
             self._step_obstacle(dt)
+            self._step_lag(dt)
             self.t += dt
         self.t = t_end
         self.apply_contact(self.t)
-        self.tau_d = self.control(self.t)  # the torque commanded from this instant on
+        self._set_drive(self.control(self.t))  # the torque commanded from this instant on
         self._tau_valid_at = self.t
 
     def _step_obstacle(self, dt: float, substeps: int = 10) -> None:
@@ -380,17 +386,81 @@ class Plant:
         arm.set_obstacle_offset(s, sd)
 
     def measured_torque(self) -> np.ndarray:
-        """tau as the sensor reports it: scale * tau_d(t - delay) + offset."""
+        """tau as the sensor reports it: scale * [L tau_d](t - delay) + offset (L: torque_lag)."""
         m = self.model
         tau = self.tau_d
         if not self._measurement:
             return tau.copy()
+        if self._lag_y is not None or np.any(m.sensing.lag):
+            tau = self._lag_state().copy()
         if self._has_delay:
-            self._delay_buf.append((self.t, tau.copy()))
-            horizon = self.t - float(m.time_delay.max()) - 1e-9
-            while len(self._delay_buf) > 2 and self._delay_buf[1][0] <= horizon:
-                self._delay_buf.pop(0)
-            ts = np.array([x[0] for x in self._delay_buf])
-            xs = np.array([x[1] for x in self._delay_buf])
-            tau = np.array([np.interp(self.t - d, ts, xs[:, j]) for j, d in enumerate(m.time_delay)])
+            tau = _delayed(self._delay_buf, self.t, tau, np.maximum(m.time_delay, 0.0))
         return m.torque_scale * tau + m.torque_offset
+
+    # -- what the encoders report (sensing.py): offset, compliance, a lagging motion -----------------
+    def _reset_sensing(self) -> None:
+        self._lag_y = None                 # torque_lag's filter state (started at rest on tau_d)
+        self._tau_hist = None              # (time, drive torque) of the previous command: its rate
+        self._tau_at = None
+        self._motion_buf: list = []
+
+    def _set_drive(self, tau: np.ndarray) -> None:
+        """A new drive torque from now on (the previous one is kept for the compliance's torque rate)."""
+        if self._tau_at is not None and self._tau_at < self.t:
+            self._tau_hist = (self._tau_at, self.tau_d)
+        self.tau_d, self._tau_at = tau, self.t
+
+    def _lag_state(self) -> np.ndarray:
+        if self._lag_y is None:
+            self._lag_y = np.array(self.tau_d, dtype=float)
+        return self._lag_y
+
+    def _step_lag(self, dt: float) -> None:
+        """torque_lag over one control step: its input, the drive torque, is held (exact update)."""
+        lag = self.model.sensing.lag
+        if np.any(lag):
+            self._lag_y = lag_step(self._lag_state(), self.tau_d, dt, lag)
+
+    def torque_rate(self) -> np.ndarray:
+        """d tau_d/dt [N*m/s]: the backward difference of the last two commands (0 before the second)."""
+        if self._tau_hist is None:
+            return np.zeros(self.n)
+        t0, tau0 = self._tau_hist
+        return (self.tau_d - tau0) / (self._tau_at - t0)
+
+    def measured_motion(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd) as the encoders report them, before noise: joint_offset, joint_compliance (the drive
+        torque is what the transmission carries), a negative time_delay (the motion arrives late)."""
+        m = self.model
+        q, qd = self.arm.q, self.arm.qd
+        if m.sensing.motion():
+            q, qd = m.sensing.sensed_motion(q, qd, self.tau_d, self.torque_rate())
+        if np.any(self._motion_delay):
+            x = _delayed(self._motion_buf, self.t, np.concatenate([q, qd]), np.tile(self._motion_delay, 2))
+            q, qd = x[:self.n], x[self.n:]
+        return q, qd
+
+    def sensing_state(self) -> dict:
+        return {"lag_y": None if self._lag_y is None else self._lag_y.tolist(),
+                "tau_hist": None if self._tau_hist is None else (self._tau_hist[0], self._tau_hist[1].tolist()),
+                "tau_at": self._tau_at, "motion_buf": [(t, x.tolist()) for t, x in self._motion_buf]}
+
+    def set_sensing_state(self, s: dict | None) -> None:
+        self._reset_sensing()
+        if not s:
+            return
+        self._lag_y = None if s["lag_y"] is None else np.array(s["lag_y"])
+        self._tau_hist = None if s["tau_hist"] is None else (s["tau_hist"][0], np.array(s["tau_hist"][1]))
+        self._tau_at = s["tau_at"]
+        self._motion_buf = [(t, np.array(x)) for t, x in s["motion_buf"]]
+
+
+def _delayed(buf: list, t: float, x: np.ndarray, delay: np.ndarray) -> np.ndarray:
+    """x(t - delay) per component by linear interpolation of the samples appended to ``buf`` (this one too)."""
+    buf.append((t, np.array(x, dtype=float)))
+    horizon = t - float(delay.max()) - 1e-9
+    while len(buf) > 2 and buf[1][0] <= horizon:
+        buf.pop(0)
+    ts = np.array([b[0] for b in buf])
+    xs = np.array([b[1] for b in buf])
+    return np.array([np.interp(t - d, ts, xs[:, j]) if d > 0 else xs[-1, j] for j, d in enumerate(delay)])

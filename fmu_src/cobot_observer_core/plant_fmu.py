@@ -205,7 +205,7 @@ class PlantFmu:
         p, R, B = self.plant, self.table.reals, self.table.bools
         arm = p.arm
         q, qd = arm.q, arm.qd
-        qm, qdm, taum = p.meas.measure(q, qd, p.measured_torque())
+        qm, qdm, taum = p.meas.measure(*p.measured_motion(), p.measured_torque())
         R[self.q], R[self.qd], R[self.tau] = qm, qdm, taum
         R[self.q_true], R[self.qd_true] = q, qd
         R[self.q_d], R[self.qd_d] = p.commanded(p.t, qm)
@@ -249,7 +249,8 @@ class PlantFmu:
                 "t": p.t, "arm_time": p.arm.time, "tau_d": p.tau_d.tolist(), "stop_time": p.stop_time,
                 "stop_q": p._stop_q.tolist(), "r_dir": p._r_dir.tolist(),
                 "delay_buf": [(t, x.tolist()) for t, x in p._delay_buf],
-                "obs": [p._obs_s, p._obs_sd], "rng": p.meas.rng.bit_generator.state}
+                "obs": [p._obs_s, p._obs_sd], "rng": p.meas.rng.bit_generator.state,
+                "sensing": p.sensing_state()}
 
     def set_state(self, s: dict) -> None:
         p = self.plant
@@ -262,6 +263,7 @@ class PlantFmu:
         p._stop_q = np.array(s["stop_q"])
         p._r_dir = np.array(s["r_dir"])
         p._delay_buf = [(t, np.array(x)) for t, x in s["delay_buf"]]
+        p.set_sensing_state(s.get("sensing"))
         p.meas.rng.bit_generator.state = s["rng"]
         p._tau_valid_at = None
         p._force_active = None

@@ -55,6 +55,8 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         pred_wo = np.zeros_like(e) if others is None else others.pred
         f = _finding(ctx, selector, t, k, fit, unc[k], pred_wo, before)
         f["also_consistent_with"] = sel.alternatives.get(t.cand.key, [])
+        if f["also_consistent_with"]:
+            f["explanation"] = sentence(f)       # an equivalence class in its words (Diagnosis.equivalence)
         f["worse_within_tolerance"] = [
             {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
              "tolerance": selector.harm_tolerance(j),

@@ -19,6 +19,7 @@ so friction, rotor inertia and payload columns enter with a plus sign.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import repeat
 
 import numpy as np
 import pinocchio as pin
@@ -32,8 +33,10 @@ from .signals import Dataset, Segment
 VOCABULARY = tuple(name for name, spec in fx.EFFECTS.items() if spec.diagnosis is not None)
 
 #: (simpler, richer): the simpler one is a limiting case of the richer one
-#: (Stribeck with vs -> infinity is Coulomb); prefer the simpler unless the richer is significantly better
-NESTED = {(name, rich) for name in VOCABULARY for rich in fx.EFFECTS[name].diagnosis.simpler_than}
+#: (Stribeck with vs -> infinity is Coulomb), or equals it on slow motion (a delay and a torque lag:
+#: ``Diagnosis.equivalent_to``); prefer the simpler unless the richer is significantly better
+NESTED = {(name, rich) for name in VOCABULARY
+          for rich in fx.EFFECTS[name].diagnosis.simpler_than + fx.EFFECTS[name].diagnosis.equivalent_to}
 
 #: [rad/s] a joint whose 95th-percentile speed is below this does not move (no friction/inertia candidates)
 MOVING = 0.05
@@ -48,16 +51,13 @@ class Context:
         self.names = model.joint_names
         self.band = model.settings.zero_velocity_band
         self.s0, self.o0, self.d0 = model.torque_scale, model.torque_offset, model.time_delay
+        self.lag0 = np.asarray(model.sensing.lag, dtype=float)   # torque_lag of the nominal model
         dyn = model.dynamics
         self.Xf = []           # per segment: parallel-filtered physical torque at full rate
         self._tau_joint = {}   # per segment: the joint torque the friction of tau sees (tau_joint)
         for s in ds.segments:
-            tau = np.array([dyn.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(s.q, s.qd, s.qdd)])
-            tau += model.friction_torque(s.q, s.qd)
-            if model.has_signal_friction():
-                tau += model.signal_friction_torque(s.t, s.qd, self.tau_joint(s))
-            self.Xf.append(ds.filtered(s, tau))
-        self.X = self._delayed(self.Xf, self.d0)       # rows of tau_phys(t - d0)
+            self.Xf.append(ds.filtered(s, self.model_torque(s, *self.states(s))))
+        self.X = self._delayed(self.Xf, self.d0)       # rows of [L tau_phys](t - d0)
         self.tau_model = self.s0 * self.X + self.o0
         self.e = ds.tau - self.tau_model               # the residual to explain
         self.G = np.array([dyn.gravity(q) for q in ds.q])
@@ -75,17 +75,43 @@ class Context:
             self._tau_joint[id(s)] = (self.ds.filtered(s, s.tau_raw) - self.o0) / self.s0
         return self._tau_joint[id(s)]
 
-    def _delayed(self, full, delay):
+    def states(self, s: Segment, **sensing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) of the joints at full rate: the smoothed measured ones, corrected for the nominal
+        model's encoder errors (joint_offset, joint_compliance) or for those given (``offset=``,
+        ``compliance=``: (n,) arrays; harness/diagnosis/sensing.py)."""
+        if not sensing and not self.model.sensing.motion():
+            return s.q, s.qd, s.qdd
+        from .sensing import true_states
+        return true_states(self, s, **sensing)
+
+    def model_torque(self, s: Segment, q, qd, qdd) -> np.ndarray:
+        """(Nf, n) the nominal model's physical torque (rigid body, friction) of segment s at these states."""
+        model = self.model
+        dyn = model.dynamics               # RigidBodyModel.inverse_dynamics, row by row (pinocchio's RNEA)
+        tau = np.array(list(map(pin.rnea, repeat(dyn.model), repeat(dyn.data), q, qd, qdd)))
+        tau += dyn.rotor_inertia * qdd
+        tau += model.friction_torque(q, qd)
+        if model.has_signal_friction():
+            tau += model.signal_friction_torque(s.t, qd, self.tau_joint(s))
+        return tau
+
+    def _delayed(self, full, delay, lag=None):
+        """Rows of the filtered full-rate signals as the torque sensor shows them: lagged by ``lag``
+        (default the nominal torque_lag; one value or one per column) and delayed by ``delay``."""
+        lag = self.lag0 if lag is None else lag
+        if np.any(lag):
+            from .sensing import lagged
+            full = [lagged(s.t, x, lag) for s, x in zip(self.ds.segments, full)]
         if not np.any(delay):
             return np.concatenate([x[s.rows] for s, x in zip(self.ds.segments, full)])
         return self.ds.shifted(full, delay)
 
     def phys(self, fun, j: int) -> np.ndarray:
-        """Rows (N, p) of physical-torque columns of joint j as the sensor shows them (scale, delay)."""
-        if not self.d0[j]:
+        """Rows (N, p) of physical-torque columns of joint j as the sensor shows them (scale, lag, delay)."""
+        if not self.d0[j] and not self.lag0[j]:
             return self.s0[j] * self.ds.columns(fun)
         full = [self.ds.filtered(s, np.asarray(fun(s), dtype=float)) for s in self.ds.segments]
-        return self.s0[j] * self._delayed(full, self.d0[j])
+        return self.s0[j] * self._delayed(full, self.d0[j], self.lag0[j])
 
     def payload_Y(self) -> np.ndarray:
         """Parallel-filtered last-link inertial regressor rows (N, n, 10), as measured."""
@@ -341,7 +367,10 @@ class Scale(Candidate):
 
 
 class Delay(Candidate):
-    """One delay for all joints' torque measurement (a bus/filter lag): replaces the nominal one."""
+    """One delay for all joints' torque measurement (a bus/filter lag): replaces the nominal one.
+
+    Signed: delay < 0 is measured motion lagging the torque (the encoders' signal late), which
+    competes with the torque lagging the motion on the same grid."""
 
     def __post_init__(self):
         self.nl_names = ["delay"]
@@ -354,8 +383,10 @@ class Delay(Candidate):
         ds = self.ctx.ds
         dt = min(1.0 / s.fs for s in ds.segments)
         hi = self.ctx.max_delay
-        self.nl_bounds = [(0.0, hi)]
-        return [np.array([v]) for v in np.arange(0.0, hi + 1e-12, max(dt / 2, hi / 50))]
+        self.nl_bounds = [(-hi, hi)]
+        step = max(dt / 2, hi / 50)
+        half = np.arange(0.0, hi + 1e-12, step)
+        return [np.array([v]) for v in np.concatenate([-half[:0:-1], half])]
 
     def design(self, nl):
         d = float(nl[0])
@@ -369,7 +400,7 @@ class Delay(Candidate):
         return {"delay": float(nl[0])}
 
     def physical(self, p):
-        return p["delay"] > 0.0
+        return p["delay"] != 0.0
 
     def variable(self):
         rate = np.gradient(self.ctx.tau_model, axis=0) / np.gradient(self.ctx.ds.t)[:, None]
@@ -402,7 +433,9 @@ def build_library(ctx: Context, effects: tuple[str, ...] | None, max_delay: floa
                     out.append(cand)
             elif moving[j] or spec.kind == "measurement":
                 lin = [p for p in spec.params if p not in spec.nonlinear]
-                out.append(group(eff, j, ctx, lin, list(spec.nonlinear)))
+                cand = group(eff, j, ctx, lin, list(spec.nonlinear))
+                if getattr(cand, "valid", True):    # e.g. an encoder offset no torque depends on
+                    out.append(cand)
     for eff in VOCABULARY:                                     # one candidate for the whole arm
         group = GROUPS[fx.EFFECTS[eff].diagnosis.group]
         if eff in chosen and not fx.EFFECTS[eff].diagnosis.per_joint and group.applies(ctx):
@@ -416,3 +449,6 @@ GROUPS.update({"load_friction": LoadFriction, "drift": Drift})
 from .inertial import LinkInertial  # noqa: E402  (it builds on Candidate and Context above)
 
 GROUPS["link_inertial"] = LinkInertial
+from .sensing import JointCompliance, JointOffset, Lag  # noqa: E402  (the encoders' and torque signal's errors)
+
+GROUPS.update({"joint_offset": JointOffset, "joint_compliance": JointCompliance, "lag": Lag})

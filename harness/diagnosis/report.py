@@ -79,6 +79,9 @@ def sentence(f: dict) -> str:
     rmse = f" ({share_txt}{RMSE_TEXT}: {_fmt(rb)} → {_fmt(ra, 'N·m')})"
     dg = _diagnosis(e)
     what = dg.finding(p, d, _fmt) if dg is not None and dg.finding is not None else e
+    same = [k for k in f.get("also_consistent_with", []) if dg is not None and k.split(":")[0] in dg.equivalent_to]
+    if same and dg.equivalence is not None and dg.equivalence(p, _fmt):
+        what += f" ({dg.equivalence(p, _fmt)})"      # the data cannot tell it from an equivalent effect
     return f"{who}: {what}{size}{rmse}."
 
 

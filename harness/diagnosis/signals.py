@@ -166,6 +166,11 @@ def _uniform(rec: Recording, notes: list[str]) -> tuple[np.ndarray, np.ndarray, 
     return t, rec.q.copy(), rec.qd.copy(), rec.tau.copy(), 1.0 / dt
 
 
+def state_filter(fs: float, cutoff: float):
+    """The zero-phase smoothing of q and qd (step 2): 4th-order Butterworth at twice the cutoff (SOS)."""
+    return butter(4, min(2.0 * cutoff, 0.45 * fs), fs=fs, output="sos")
+
+
 def make_segment(rec: Recording, opt: Options, held_out: bool | None) -> Segment:
     """Smooth, differentiate and choose the analysis rows of one recording.
 
@@ -178,8 +183,7 @@ def make_segment(rec: Recording, opt: Options, held_out: bool | None) -> Segment
         raise RecordingError(f"recording {rec.path}: sampled at {fs:.4g} Hz, too slow for the "
                              f"{opt.cutoff:g} Hz analysis cutoff (needs > {opt.cutoff / 0.4:.3g} Hz); "
                              "lower --cutoff")
-    fc_state = min(2.0 * opt.cutoff, 0.45 * fs)
-    sos = butter(4, fc_state, fs=fs, output="sos")
+    sos = state_filter(fs, opt.cutoff)
     if len(t) < 3 * (2 * 4 + 1) or t[-1] < 2 * opt.trim + 1.0:
         raise RecordingError(f"recording {rec.path}: {t[-1]:.3g} s is too short to diagnose "
                              f"(needs more than {2 * opt.trim + 1.0:.3g} s)")

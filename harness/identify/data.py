@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from cobot_observer_core import ArmModel, load_model, run_offline
-from cobot_observer_core.filters import delay_offline, foh_coefficients
+from cobot_observer_core.filters import foh_coefficients
+from cobot_observer_core.offline import corrected_signals
 from cobot_observer_core.friction import branch_weights
 
 from ..recording import Recording
@@ -116,11 +117,12 @@ class Signals:
 
 
 def _corrected(model: ArmModel, rec: Recording):
-    """Measurement effects of the parameter file: tau <- (tau - offset)/scale, delayed motion."""
-    tau = (rec.tau - model.torque_offset) / model.torque_scale
-    q, qd = rec.q, rec.qd
-    if np.any(model.time_delay):
-        q, qd = delay_offline(rec.time, q, model.time_delay), delay_offline(rec.time, qd, model.time_delay)
+    """Measurement effects of the parameter file as the observer's step 1 (offline.corrected_signals:
+    offset/scale, signed delay, encoder offset and compliance); a torque_lag undone by the lead
+    tau + T dtau/dt (the derivative's noise is removed by the zero-phase filter that follows)."""
+    q, qd, tau = corrected_signals(model, rec.time, rec.q, rec.qd, rec.tau)
+    if np.any(model.sensing.lag):
+        tau = tau + model.sensing.lag * np.gradient(tau, rec.time, axis=0)
     return q, qd, tau
 
 
