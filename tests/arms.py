@@ -24,6 +24,12 @@ EVERY_EFFECT = [
     {"effect": "torque_offset", "joint": "wrist_1_joint", "parameters": {"offset": 0.5}},
     {"effect": "torque_scale", "joint": "wrist_2_joint", "parameters": {"scale": 1.1}},
     {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.003}},
+    # sensing errors (sensing.py): the observer's numpy step corrects them (Effect.compiled False); a
+    # negative delay is the measured motion lagging the torque
+    {"effect": "time_delay", "joint": "wrist_3_joint", "parameters": {"delay": -0.002}},
+    {"effect": "joint_offset", "joint": "shoulder_lift_joint", "parameters": {"offset": 0.01}},
+    {"effect": "joint_compliance", "joint": "elbow_joint", "parameters": {"stiffness": 5000.0}},
+    {"effect": "torque_lag", "joint": None, "parameters": {"time_constant": 0.005}},
     # friction of the joint torque and of time: the observer's numpy step only (Effect.compiled False)
     {"effect": "load_dependent_friction", "joint": "elbow_joint", "parameters": {"mu": 0.03}},
     {"effect": "friction_drift", "joint": "wrist_1_joint",

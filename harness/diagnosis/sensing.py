@@ -32,6 +32,11 @@ from .library import Candidate, Context
 from .signals import Segment, state_filter
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """a . b without BLAS: a threaded ddot on a busy machine spins for milliseconds on 1e4 elements."""
+    return float(np.sum(a * b))
+
+
 def lagged(t: np.ndarray, x: np.ndarray, lag) -> np.ndarray:
     """The first-order lag 1/(T s + 1) of each column of x (T: one value or one per column), at rest at t[0]."""
     x = np.asarray(x, dtype=float)
@@ -128,7 +133,7 @@ class SensedMotion(Candidate):
         g = (self._cache["col"][rows][:, J] * w[None, :]).reshape(-1)
         if project is not None:
             g = project(g)
-        gg = float(g @ g)
+        gg = _dot(g, g)
         x = float(self._cache.get("last", self.x0))
         if not gg > 0:
             return np.array([self.x0])
@@ -138,7 +143,7 @@ class SensedMotion(Candidate):
             y = ((r - b) * w[None, :]).reshape(-1)
             if project is not None:
                 y = project(y)
-            dx = float(g @ y) / gg
+            dx = _dot(g, y) / gg
             x_new = min(max(x + dx, lo), hi)
             if abs(x_new - x) <= 1e-4 * self.step:      # 1e-7 rad of offset: the torque moves < 1e-5 N·m
                 break
