@@ -614,10 +614,9 @@ register(Measurement(
         finding=_delay_finding,
         parameters=lambda p, unc, fmt, pm: (f"delay = {fmt(p['delay'] * 1e3)} ± "
                                             f"{fmt(unc.get('delay', NAN) * 1e3)} ms"),
-        equivalence=lambda p, fmt: (f"on this motion it is equally a first-order lag of the torque signal "
-                                    f"with time constant {fmt(p['delay'] * 1e3, 'ms')} (delay ≡ lag at low "
-                                    f"frequency: both are tau − T·dtau/dt to first order)"
-                                    if p["delay"] > 0 else ""))))
+        equivalence=lambda p, fmt: (f"on this motion equally a first-order lag of the torque signal, time "
+                                    f"constant {fmt(p['delay'] * 1e3, 'ms')}: delay ≡ lag at low frequency, "
+                                    f"both tau − T·dtau/dt to first order" if p["delay"] > 0 else ""))))
 
 
 # ---------------------------------------------------------------------------

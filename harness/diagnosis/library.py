@@ -37,6 +37,9 @@ VOCABULARY = tuple(name for name, spec in fx.EFFECTS.items() if spec.diagnosis i
 #: ``Diagnosis.equivalent_to``); prefer the simpler unless the richer is significantly better
 NESTED = {(name, rich) for name in VOCABULARY
           for rich in fx.EFFECTS[name].diagnosis.simpler_than + fx.EFFECTS[name].diagnosis.equivalent_to}
+#: (preferred, equivalent): the same physics on slow motion (``Diagnosis.equivalent_to``); a difference
+#: between them below the practical floor is no difference (selection.Selector.indistinguishable)
+EQUIVALENT = {(name, other) for name in VOCABULARY for other in fx.EFFECTS[name].diagnosis.equivalent_to}
 
 #: [rad/s] a joint whose 95th-percentile speed is below this does not move (no friction/inertia candidates)
 MOVING = 0.05

@@ -23,6 +23,7 @@ from cobot_observer_core.params import save_params
 from .findings import Final, final_model
 from .library import Context, build_library
 from .locate import bursts, locate
+from .measurement_frame import in_measurement_frame
 from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
 from .unexplained import rule_text as unexplained_rule, summary, unexplained
@@ -50,6 +51,8 @@ def analyse(ctx: Context, opt: Options, show_progress: bool = True) -> tuple[Sel
             ctx.ds.valid &= ~exclude
             continue
         break
+    # an accepted delay/lag acts on every torque the model predicts: refit the rest in its frame
+    sel, final = in_measurement_frame(ctx, sel, final, selector, opt)
     return sel, final, events
 
 

@@ -54,7 +54,7 @@ import numpy as np
 from .acceptance import MIN_DISSIPATION, N_BLOCKS, dissipation_problem, harm_problem, stability_problem
 from .profile import TOP, adopt, rerank
 from .fitting import Fit, Term, fit_candidate, refit_nl, solve, weighted_sse  # noqa: F401  (re-exported)
-from .library import NESTED, Candidate, Context
+from .library import EQUIVALENT, NESTED, Candidate, Context
 from .signals import Options
 from .stats import dm_test, encompassing, weighted_corr
 from .uncertainty import Z95, magnitude_problem, magnitudes, uncertainty  # noqa: F401  (re-exported)
@@ -363,7 +363,7 @@ class Selector:
             if c < self.opt.ambiguity_corr:
                 continue
             p = self.better_p(best, t)
-            if p >= self.opt.alpha:
+            if p >= self.opt.alpha or self.practically_equal(best, t):
                 t.corr, t.p_vs_best = c, p
                 alts.append(t)
         for t in alts:
@@ -376,6 +376,14 @@ class Selector:
         simpler = [t for t in alts if self.contains(t, best)]
         best.also = sorted(set(getattr(best, "also", [])) | {t.cand.key for t in simpler})
         return best, [t for t in alts if t not in simpler]
+
+    def practically_equal(self, best: Trial, other: Trial) -> bool:
+        """Equivalent effects (library.EQUIVALENT: a delay and a torque lag) whose held-out difference is
+        below rule (a)'s practical floor on every joint: significant or not, it is no difference in size."""
+        pair = (best.cand.effect, other.cand.effect)
+        if pair not in EQUIVALENT and pair[::-1] not in EQUIVALENT:
+            return False
+        return not any(self.practical(other.rmse_after[j], best.rmse_after[j], j) for j in range(self.ctx.n))
 
     def better_p(self, best: Trial, other: Trial) -> float:
         """p value of 'best carries held-out information that other lacks' (encompassing test)."""

@@ -1,0 +1,69 @@
+"""The final model in the frame of its arm-wide measurement effects (time_delay, torque_lag).
+
+A delay or lag of the torque signal acts on *every* torque the model predicts: the sensor shows
+s0 M_d[tau_phys + sum_k C_k theta_k], M_d the delay (or lag). The selection fits the delay as a change of the
+nominal torque only, s0 (M_d - M_0) tau_phys, while the other candidates' columns stay at the nominal
+M_0: a Coulomb friction accepted with an 8 ms delay is then fitted (and written) 8 ms out of step, the
+written parameter file no longer reproduces the fit (by 0.023 N·m in that case) and the friction joint keeps
+part of its residual. Here the accepted arm-wide measurement terms are made part of the nominal model
+(a second :class:`.library.Context` whose columns all carry M_d) and the other accepted terms are refitted
+there by the same final refit; the measurement terms keep their fitted values and findings. The written file
+is then exactly the model that was fitted.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from cobot_observer_core import effects as fx
+from cobot_observer_core import load_model
+
+from .findings import Final, final_model
+from .fitting import Fit, Term
+from .library import Context, build_library
+from .selection import Selection, Selector
+from .signals import Options
+
+#: Diagnosis groups whose candidate transforms every model torque column (an arm-wide measurement effect)
+ARM_MEASUREMENT = ("delay", "lag")
+
+
+def _measurement(term: Term) -> bool:
+    spec = fx.EFFECTS[term.cand.effect]
+    return term.cand.joint is None and spec.diagnosis is not None and spec.diagnosis.group in ARM_MEASUREMENT
+
+
+def in_measurement_frame(ctx: Context, sel: Selection, final: Final, selector: Selector,
+                         opt: Options) -> tuple[Selection, Final]:
+    """(sel, final) with the other accepted terms refitted under the accepted delay/lag (unchanged without one).
+
+    The returned Final's prediction is relative to ``ctx.e`` (the nominal model's residual), as before: the
+    measurement terms' change of the nominal torque plus the other terms refitted in their frame."""
+    terms = final.fit.terms
+    meas = [t for t in terms if _measurement(t)]
+    if not meas:
+        return sel, final
+    params = ctx.model.params.copy()
+    for t in meas:
+        params.set_effect(t.cand.effect, None, t.cand.parameters(np.zeros(0), t.nl))
+    ctx2 = Context(ctx.ds, load_model(ctx.model.urdf_path, params))
+    others = [t for t in sel.accepted if not _measurement(t)]
+    lib2 = {c.key: c for c in build_library(ctx2, tuple(sorted({t.cand.effect for t in others})), opt.max_delay)}
+    keep = [t for t in others if t.cand.key in lib2]
+    sel2 = replace(sel, accepted=[Term(lib2[t.cand.key], np.array(t.nl, dtype=float)) for t in keep])
+    selector2 = Selector(ctx2, list(lib2.values()), opt)
+    final2 = final_model(sel2, selector2)
+    shift = ctx.e - ctx2.e                     # the measurement terms' change of the nominal torque
+    pred = shift + final2.fit.pred
+    meas_keys = {t.cand.key for t in meas}
+    old = {t.cand.key: (k, t) for k, t in enumerate(terms)}
+    contrib = [final.fit.contrib[old[t.cand.key][0]] for t in meas] + list(final2.fit.contrib)
+    theta = [final.fit.theta[old[t.cand.key][0]] for t in meas] + list(final2.fit.theta)
+    fit = Fit(meas + list(final2.fit.terms), theta, pred, contrib, final2.fit.joints)
+    names = ctx.names
+    findings = [f for f in final.findings if f["key"] in meas_keys] + final2.findings
+    findings.sort(key=lambda f: -f["torque_explained"])
+    after = {names[j]: selector.rmse(pred, j) for j in range(ctx.n)}
+    merged = Final(fit, final2.weights, findings, final.rmse_before, after, final.dropped + final2.dropped)
+    sel_out = replace(sel, accepted=meas + list(final2.fit.terms))
+    return sel_out, merged
