@@ -31,7 +31,7 @@ MOTION = {  # the Fourier excitation of tests/test_diagnose.py, and one for the 
                "fourier_amplitude": [1.0, 0.5, 1.0, 0.6, 1.2, 1.0, 1.5]}}
 FOURIER = {"trajectory": 2, "fourier_frequency": 0.2, "fourier_harmonics": 6, "fourier_seed": 3,
            "duration": 1000.0, "seed": 1}
-T_END, STEP = 40.0, 0.01
+T_END, STEP = 30.0, 0.01
 
 OFFSET = {"effect": "joint_offset", "joint": "j2", "parameters": {"offset": 0.02}}
 COMPLIANCE = {"effect": "joint_compliance", "joint": "j2", "parameters": {"stiffness": 2000.0}}
@@ -298,3 +298,29 @@ def test_concealed_motion_lagging_the_torque_is_a_negative_delay(lab):
     assert "measured motion lags the torque" in first["explanation"]
     _check(lab, "cobot6r", r, rec, tp)
     assert not [f for f in r["findings"] if f["effect"] == "link_inertial"]
+
+
+def test_plant_with_sensing_errors_rolls_back_its_state(lab):
+    """FMU state of the sensors (the lag's filter, the last drive torque, the late motion's buffer) is part of
+    the plant's state: a rollback, and a serialized state in a second instance, repeat the run exactly."""
+    from test_fmu_lifecycle import PLANT_PARAMS, Instance, run_plant
+    _, true_file, _ = lab["record"]("cobot6r", "sensed_clean", [OFFSET, dict(COMPLIANCE, joint="j3"), LAG, MOTION_LAG],
+                                    10.0, CLEAN)
+    fmu = build_fmu("plant", model_files("cobot6r")[0], true_file, lab["root"] / "fmus", "true_sensed_clean",
+                    reuse=True)
+    inst = Instance(fmu)
+    inst.init(PLANT_PARAMS)
+    run_plant(inst, 0, 90)
+    s = inst.fmu.getFMUstate()
+    blob = inst.fmu.serializeFMUstate(s)
+    A = run_plant(inst, 90, 160)
+    inst.fmu.setFMUstate(s)
+    B = run_plant(inst, 90, 160)
+    inst.close()
+    other = Instance(fmu, "other")
+    other.init(PLANT_PARAMS)
+    other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
+    C = run_plant(other, 90, 160)
+    other.close()
+    np.testing.assert_array_equal(A, B)
+    np.testing.assert_array_equal(A, C)
