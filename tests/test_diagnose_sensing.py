@@ -220,9 +220,10 @@ def test_plant_reports_what_the_sensors_see_and_the_observer_undoes_it(lab):
 # ---------------------------------------------------------------------------------------------
 # diagnosis: concealed sensing errors
 # ---------------------------------------------------------------------------------------------
-def _check(lab, arm: str, r: dict, rec: Path, true_file: Path) -> list[str]:
+def _check(lab, arm: str, r: dict, rec: Path, true_file: Path, single: bool = True) -> list[str]:
     """Every loaded joint's held-out RMSE at least halved; the written file is the model (the diagnosis
-    reproduces the fit with it, and the observer carrying it halves the residual on those joints)."""
+    reproduces the fit with it, and the observer carrying it halves the residual on those joints); with
+    ``single`` (one concealed effect) no other finding of any size."""
     loaded = [j for j in r["joints"] if r["rmse_before"][j] > 3 * r["noise_in_band"][j]]
     assert loaded
     for j in loaded:
@@ -238,7 +239,7 @@ def _check(lab, arm: str, r: dict, rec: Path, true_file: Path) -> list[str]:
         k = r["joints"].index(j)
         assert np.sqrt(np.mean(written[:, k] ** 2)) <= 0.5 * np.sqrt(np.mean(nominal[:, k] ** 2)), j
     first = r["findings"][0]
-    for f in r["findings"][1:]:                    # nothing else of any size is blamed
+    for f in r["findings"][1:] if single else []:  # nothing else of any size is blamed
         assert f["torque_explained"] < 0.1 * first["torque_explained"], f["explanation"]
     print(f"\n[{first['key']}] {first['explanation']} | held-out RMSE "
           + ", ".join(f"{j} {r['rmse_before'][j]:.3g} -> {r['rmse_after'][j]:.3g}" for j in loaded))
@@ -324,3 +325,19 @@ def test_plant_with_sensing_errors_rolls_back_its_state(lab):
     other.close()
     np.testing.assert_array_equal(A, B)
     np.testing.assert_array_equal(A, C)
+
+
+def test_delay_found_with_friction_is_fitted_in_its_frame(lab):
+    """An 8 ms torque delay and a Coulomb friction on j3: the delay acts on the friction torque too, so the
+    final model refits the friction under it (measurement_frame.py) and the written file is that model.
+    (Fitted out of step, j3 kept 0.054 N·m and the file reproduced the fit only to 0.023 N·m.)"""
+    rec, tp, _ = lab["record"]("cobot6r", "delay_coulomb", [
+        {"effect": "time_delay", "joint": None, "parameters": {"delay": 0.008}},
+        {"effect": "coulomb_friction", "joint": "j3", "parameters": {"fc": 1.0}}])
+    r = lab["run"]("cobot6r", "delay_coulomb", rec)
+    found = {f["key"]: f for f in r["findings"]}
+    assert {"time_delay:arm", "coulomb_friction:j3"} <= set(found), list(found)
+    assert abs(found["coulomb_friction:j3"]["parameters"]["fc"] - 1.0) <= 0.2
+    assert abs(found["time_delay:arm"]["parameters"]["delay"] - 0.008) <= 0.2 * 0.008
+    loaded = _check(lab, "cobot6r", r, rec, tp, single=False)
+    assert "j3" in loaded and r["rmse_after"]["j3"] < 2 * r["noise_in_band"]["j3"], r["rmse_after"]["j3"]
