@@ -341,3 +341,27 @@ def test_delay_found_with_friction_is_fitted_in_its_frame(lab):
     assert abs(found["time_delay:arm"]["parameters"]["delay"] - 0.008) <= 0.2 * 0.008
     loaded = _check(lab, "cobot6r", r, rec, tp, single=False)
     assert "j3" in loaded and r["rmse_after"]["j3"] < 2 * r["noise_in_band"]["j3"], r["rmse_after"]["j3"]
+
+
+@pytest.mark.parametrize("method", ["model", "residual"])
+def test_identify_corrects_the_sensing_errors_of_its_parameter_file(lab, method):
+    """identify's friction estimate (harness/identify/data.py) on the sensed, friction-free plant run: with the
+    plant's file it is the friction-free estimate of the error-free run; with the nominal file the sensing
+    errors look like friction."""
+    from cobot_observer.identify.data import Settings, signals
+    from cobot_observer.recording import read_recording
+    rec, true_file, _ = lab["record"]("cobot6r", "sensed_clean", [OFFSET, dict(COMPLIANCE, joint="j3"), LAG, MOTION_LAG],
+                                      10.0, CLEAN)
+    clean, _, _ = lab["record"]("cobot6r", "clean", [], 10.0, CLEAN)
+    urdf = model_files("cobot6r")[0]
+    nominal = load_model(urdf, lab["nominal"]("cobot6r"))
+    s = Settings(method=method)
+    ref = signals(nominal, read_recording(clean, 6), s)
+    got = signals(load_model(urdf, true_file), read_recording(rec, 6), s)
+    off = signals(nominal, read_recording(rec, 6), s)
+    keep = ~(ref.edge | got.edge)
+    err = np.sqrt(np.mean((got.y - ref.y)[keep] ** 2, axis=0))
+    err_nom = np.sqrt(np.mean((off.y - ref.y)[keep] ** 2, axis=0))
+    print(f"\n[identify {method}] friction estimate vs the error-free run: nominal file "
+          + ", ".join(f"{x:.3g}" for x in err_nom) + " | plant's file " + ", ".join(f"{x:.3g}" for x in err))
+    assert np.all(err[1:3] < 0.1 * err_nom[1:3]) and np.all(err_nom[1:3] > 0.1)

@@ -27,7 +27,6 @@ How the tools use them (the same definitions everywhere):
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -171,7 +170,3 @@ class TorqueLag(SensingEffect):
     def regressor(self, ctx: RegressorContext, j: int, values):
         """First order: 1/(T s + 1) tau ~ tau - T dtau/dt."""
         return {"time_constant": -ctx.tau_model_rate[:, j]}
-
-
-def stiffness_text(k: float) -> str:
-    return "rigid" if not math.isfinite(k) else f"{k:.4g} N·m/rad"

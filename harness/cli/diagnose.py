@@ -92,7 +92,7 @@ def register(sub) -> None:
                    help="smallest held-out RMSE gain relative to the joint's residual (default 0.05)")
     p.add_argument("--noise-floor", type=float, default=1.0,
                    help="smallest held-out RMSE gain in multiples of the joint's in-band torque noise (default 1)")
-    p.add_argument("--max-delay", type=float, default=0.05, help="largest time_delay considered [s] (default 0.05)")
+    p.add_argument("--max-delay", type=float, default=0.05, help="largest |time_delay| and torque_lag considered [s] (default 0.05)")
     p.add_argument("--effects", help="comma-separated candidate effects (default: the whole vocabulary)")
     p.add_argument("--compare", help="a parameter file to score on the same held-out data (e.g. published values)")
     p.add_argument("--force", action="store_true",

@@ -101,7 +101,9 @@ class SensedMotion(Candidate):
         rms = np.sqrt(np.mean(col[fit] ** 2, axis=0)) if fit.any() else np.zeros(ctx.n)
         # the joints whose torque it changes (an offset of a vertical first axis changes none: no candidate)
         self.own = np.flatnonzero(rms > 1e-3 * rms.max()) if rms.max() > 1e-12 else np.array([], int)
-        self.valid = len(self.own) > 0
+        # testable at all: a gross error (GROSS) would show above the in-band noise on some joint (as a joint
+        # that does not move gets no friction candidate; the residual is not looked at)
+        self.valid = len(self.own) > 0 and bool(np.any(self.gross() * rms > ctx.ds.noise))
 
     @property
     def joints(self) -> np.ndarray:
@@ -151,6 +153,10 @@ class SensedMotion(Candidate):
         self._cache["last"] = x
         return np.array([x])
 
+    def gross(self) -> float:
+        """|x| of a gross error of this kind (what any recording worth diagnosing would show)."""
+        raise NotImplementedError
+
     def existing(self):
         return {}
 
@@ -167,6 +173,9 @@ class JointOffset(SensedMotion):
     """joint_offset on joint j: the encoder's zero error [rad] (replaces a nominal one)."""
 
     field, step, bounds = "offset", 1e-3, (-0.5, 0.5)
+
+    def gross(self):
+        return 0.1                        # [rad], 6°
 
     def existing(self):
         return {"offset": self.x0}
@@ -186,6 +195,11 @@ class JointCompliance(SensedMotion):
     linear in it); written as the stiffness (replaces a nominal one). Physical: c > 0."""
 
     field, step, bounds = "compliance", 1e-5, (-1e-2, 1e-2)
+
+    def gross(self):
+        """The compliance that deflects the joint by 0.05 rad at its largest torque."""
+        top = float(np.max(np.abs(self.tau_rows()[self.ctx.ds.fit_rows]))) if self.ctx.ds.fit_rows.any() else 0.0
+        return 0.05 / top if top > 0 else 0.0
 
     def existing(self):
         return {"stiffness": 1.0 / self.x0} if self.x0 > 0 else {}

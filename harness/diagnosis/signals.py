@@ -38,7 +38,7 @@ class Options:
     min_gain: float = 0.02        # [N*m] absolute practical floor of the held-out RMSE gain
     min_rel_gain: float = 0.05    # practical floor relative to the joint's current held-out RMSE
     noise_floor: float = 1.0      # practical floor in multiples of the joint's in-band torque noise
-    max_delay: float = 0.05       # [s] largest time_delay considered
+    max_delay: float = 0.05       # [s] largest |time_delay| and torque_lag considered
     hac_min_window: float = 1.0   # [s] smallest HAC bandwidth (residuals are correlated that long)
     ambiguity_corr: float = 0.9   # |corr| of two fitted effects above which they may be confused
     max_findings: int = 40
