@@ -170,6 +170,14 @@ class ArmModel:
     #: ``payload_change`` (mass, com, time) and the rigid-body model after it (None: no change)
     payload_change: tuple[float, list[float], float] | None = None
     dynamics_after: RigidBodyModel | None = None
+    #: encoder offsets, compliances, torque lags (sensing.Sensing; None: none): joint_offset, joint_compliance,
+    #: torque_lag
+    sensing: object = None
+
+    def __post_init__(self):
+        if self.sensing is None:
+            from .sensing import Sensing
+            self.sensing = Sensing.none(len(self.joint_names))
 
     @property
     def n(self) -> int:
@@ -256,7 +264,7 @@ class ArmModel:
 
     def has_measurement_effects(self) -> bool:
         return bool(np.any(self.torque_offset) or np.any(self.torque_scale != 1.0)
-                    or np.any(self.time_delay))
+                    or np.any(self.time_delay) or (self.sensing is not None and self.sensing.any()))
 
 
 def load_model(urdf_path: str | Path, params: Params | str | Path | None = None) -> ArmModel:
@@ -331,7 +339,7 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
         settings=settings, sources=sources, plant_only_friction=plant_only,
         signal_friction=parts.signal_friction, link_inertials=parts.link_inertials,
-        payload_change=change, dynamics_after=dyn_after)
+        payload_change=change, dynamics_after=dyn_after, sensing=parts.sensing)
     settings.standstill_margin = (arm.static_friction_level() if obs["standstill_margin"] == "auto"
                                   else np.array(per_joint(obs["standstill_margin"], names,
                                                           "standstill_margin")))

@@ -57,7 +57,8 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         f["also_consistent_with"] = sel.alternatives.get(t.cand.key, [])
         if t.cand.key in sel.classes:                 # its equivalence class on this data
             f["equivalent"] = sel.class_of(t.cand.key)
-            f["explanation"] = sentence(f)
+        if f.get("equivalent") or f["also_consistent_with"]:
+            f["explanation"] = sentence(f)       # the class in its words (Diagnosis.equivalence, report._member)
         f["worse_within_tolerance"] = [
             {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
              "tolerance": selector.harm_tolerance(j),
