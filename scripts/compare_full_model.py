@@ -14,7 +14,11 @@ diagnosis.json in OUT). Nothing of the table enters the diagnosis. Writes OUT/fu
 and prints a markdown table (nominal, published friction + rotor inertia, published full, diagnosed).
 
     python scripts/compare_full_model.py --urdf U --table T --published P.json --out DIR FIT.csv \
-        [--validate V.csv ...]
+        [--validate V.csv ...] [--check C.csv ...]
+
+``--check``: recordings the diagnosis never saw (neither fit nor held out), e.g. of another kind of motion;
+all their rows are compared, except, where the arm holds a pose, the rows where someone pushes it
+(``pushes``: a model-free rule on the measured torque, the same rows for every model).
 """
 from __future__ import annotations
 
@@ -55,6 +59,88 @@ def dataset(urdf, fit, validate, diag: dict):
     return ds
 
 
+#: a pose is held when every joint's 99th-percentile speed is below this [rad/s]
+HOLDING = 0.02
+#: [rad/s] a push moves the held arm against its controller: any joint faster than this (or 10x the
+#: recording's robust speed noise, if larger) is a push
+PUSH_SPEED = 1e-3
+#: [s] rows this close to a push are excluded too (the hand's approach and release)
+PUSH_MARGIN = 0.5
+
+
+def pushes(ds) -> np.ndarray:
+    """(N,) rows of held-pose segments where someone pushes the arm (and PUSH_MARGIN around them).
+
+    Model-free, so that every model is compared on the same rows: the hand displaces the held arm, so its
+    joints move; the torque that static friction holds after a push is left in (no model predicts it, and
+    it is part of holding a pose)."""
+    out = np.zeros(ds.N, dtype=bool)
+    for i, _ in enumerate(ds.segments):
+        seg = np.flatnonzero(ds.seg_id == i)
+        qd = np.abs(ds.qd[seg])
+        if np.percentile(qd, 99) >= HOLDING:
+            continue
+        noise = 1.4826 * np.median(np.abs(ds.qd[seg] - np.median(ds.qd[seg], axis=0)), axis=0)
+        moving = (qd > np.maximum(PUSH_SPEED, 10 * noise)).any(axis=1)
+        t = ds.t[seg]
+        near = np.zeros(len(seg), dtype=bool)
+        for th in t[moving]:
+            near |= np.abs(t - th) <= PUSH_MARGIN
+        out[seg] = near
+    return out
+
+
+def check_rows(a, diag, table):
+    """RMSE per model on every row of the --check recordings (pushes at a held pose excluded)."""
+    ds = dataset(a.urdf, a.fit, a.check, {**diag, "collision_like_events": []})
+    pushed = pushes(ds)
+    rows = ds.test_rows & ~pushed
+    err = errors(a, ds, table)
+    per_rec = {}
+    for i, s in enumerate(ds.segments):
+        r_i = rows & (ds.seg_id == i)
+        if r_i.any():
+            per_rec[s.name] = {"rows": int(r_i.sum()), "rows_pushed": int((pushed & (ds.seg_id == i)).sum()),
+                               **{k: dict(zip(ds_names(a), rmse(v, r_i).tolist())) for k, v in err.items()}}
+    return {k: rmse(v, rows) for k, v in err.items()}, per_rec, int(rows.sum()), int(pushed.sum())
+
+
+def ds_names(a):
+    return load_model(a.urdf).joint_names
+
+
+def errors(a, ds, table) -> dict[str, np.ndarray]:
+    """Residual (N, n) of each model on the data set: nominal, published, published full, diagnosed."""
+    err = {}
+    for key, params in (("nominal", None), ("published", a.published), ("diagnosed", Path(a.out) / "params.json")):
+        err[key] = Context(ds, load_model(a.urdf, params)).e
+    pub = Context(ds, load_model(a.urdf, a.published))
+    Y = body_Y(pub)                                            # (N, n, n, 10)
+    delta = np.zeros((ds.N, pub.n))
+    for k, joint in enumerate(pub.names):
+        urdf_link = li.urdf_link_inertial(a.urdf, joint)
+        if urdf_link.link not in table:
+            continue
+        d = table[urdf_link.link] - li.dynamic_params(urdf_link.mass, urdf_link.com, urdf_link.inertia)
+        delta += Y[:, :, k, :] @ d
+    err["published_full"] = pub.e - delta
+    return err
+
+
+def print_table(title: str, names, res: dict) -> float:
+    """A markdown table of the held-out RMSE per model and the diagnosed / full ratio; returns the mean ratio."""
+    ratio = res["diagnosed"] / res["published_full"]
+    print(f"\n{title}\n")
+    print("| joint | nominal | published friction + rotor inertia | published full model | diagnosed | "
+          "diagnosed / full |")
+    print("|---|---|---|---|---|---|")
+    for j, nm in enumerate(names):
+        print(f"| {nm} | {res['nominal'][j]:.3g} | {res['published'][j]:.3g} | {res['published_full'][j]:.3g} | "
+              f"{res['diagnosed'][j]:.3g} | {ratio[j]:.2f} |")
+    print(f"| mean ratio | | | | | {np.mean(ratio):.2f} |")
+    return float(np.mean(ratio))
+
+
 def rmse(e, rows):
     r = e[rows]
     return np.sqrt(np.mean(r * r, axis=0))
@@ -68,50 +154,48 @@ def main(argv=None):
     ap.add_argument("--out", required=True, help="the diagnose output folder (diagnosis.json, params.json)")
     ap.add_argument("fit", nargs="+")
     ap.add_argument("--validate", nargs="*", default=[])
+    ap.add_argument("--check", nargs="*", default=[], help="recordings the diagnosis never saw, all rows compared")
     a = ap.parse_args(argv)
     out = Path(a.out)
     diag = json.loads((out / "diagnosis.json").read_text())
     ds = dataset(a.urdf, a.fit, a.validate, diag)
     rows = ds.test_rows
     table = read_table(Path(a.table))
-    res, err = {}, {}
-    for key, params in (("nominal", None), ("published", a.published), ("diagnosed", out / "params.json")):
-        err[key] = Context(ds, load_model(a.urdf, params)).e
-        res[key] = rmse(err[key], rows)
-    pub = Context(ds, load_model(a.urdf, a.published))
-    Y = body_Y(pub)                                            # (N, n, n, 10)
-    names = pub.names
-    delta = np.zeros((ds.N, pub.n))
-    for k, joint in enumerate(names):
-        urdf_link = li.urdf_link_inertial(a.urdf, joint)
-        if urdf_link.link not in table:
-            continue
-        d = table[urdf_link.link] - li.dynamic_params(urdf_link.mass, urdf_link.com, urdf_link.inertia)
-        delta += Y[:, :, k, :] @ d
-    err["published_full"] = pub.e - delta
-    res["published_full"] = rmse(err["published_full"], rows)
+    names = ds_names(a)
+    err = errors(a, ds, table)
+    res = {k: rmse(v, rows) for k, v in err.items()}
     per_rec = {}                                               # each held-out recording on its own
     for i, s in enumerate(ds.segments):
         r_i = rows & (ds.seg_id == i)
         if r_i.any():
-            per_rec[s.name] = {k: dict(zip(pub.names, rmse(v, r_i).tolist())) for k, v in err.items()}
+            per_rec[s.name] = {k: dict(zip(names, rmse(v, r_i).tolist())) for k, v in err.items()}
     report = {"joints": names, "rows_held_out": int(rows.sum()), "table": str(a.table), "published": str(a.published),
               "rmse": {k: dict(zip(names, v.tolist())) for k, v in res.items()},
               "diagnosed_over_published_full": dict(zip(names, (res["diagnosed"] / res["published_full"]).tolist())),
               "mean_ratio": float(np.mean(res["diagnosed"] / res["published_full"])),
               "per_recording": per_rec}
+    if a.check:
+        c_res, c_rec, c_rows, c_pushed = check_rows(a, diag, table)
+        report["check"] = {"recordings": [str(p) for p in a.check], "rows": c_rows, "rows_pushed": c_pushed,
+                           "rmse": {k: dict(zip(names, v.tolist())) for k, v in c_res.items()},
+                           "diagnosed_over_published_full": dict(zip(names, (c_res["diagnosed"]
+                                                                            / c_res["published_full"]).tolist())),
+                           "mean_ratio": float(np.mean(c_res["diagnosed"] / c_res["published_full"])),
+                           "per_recording": c_rec}
     (out / "full_model_comparison.json").write_text(json.dumps(report, indent=2) + "\n")
-    print("| joint | nominal | published friction + rotor inertia | published full model | diagnosed | "
-          "diagnosed / full |")
-    print("|---|---|---|---|---|---|")
-    for j, nm in enumerate(names):
-        print(f"| {nm} | {res['nominal'][j]:.3g} | {res['published'][j]:.3g} | {res['published_full'][j]:.3g} | "
-              f"{res['diagnosed'][j]:.3g} | {res['diagnosed'][j] / res['published_full'][j]:.2f} |")
-    print(f"| mean ratio | | | | | {report['mean_ratio']:.2f} |")
+    print_table(f"held out ({report['rows_held_out']} rows)", names, res)
     for rec, v in per_rec.items():
         ratio = [v["diagnosed"][j] / v["published_full"][j] for j in names]
         print(f"\n{rec}: diagnosed / published full per joint "
               + ", ".join(f"{j} {r:.2f}" for j, r in zip(names, ratio)) + f"; mean {np.mean(ratio):.2f}")
+    if a.check:
+        ck = report["check"]
+        print_table(f"checked on recordings the diagnosis never saw ({ck['rows']} rows; {ck['rows_pushed']} rows "
+                    "of pushes at a held pose excluded)", names, c_res)
+        for rec, v in ck["per_recording"].items():
+            ratio = [v["diagnosed"][j] / v["published_full"][j] for j in names]
+            print(f"{rec} ({v['rows']} rows, {v['rows_pushed']} pushed): diagnosed / published full "
+                  + ", ".join(f"{r:.2f}" for r in ratio) + f"; mean {np.mean(ratio):.2f}")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,8 @@ def _command(a) -> str:
 
 
 def _cmd_diagnose(a) -> int:
+    from ..cost import Meter
+    meter = Meter()                # the cost line at the end: wall, CPU, peak memory of the whole command
     from ..errors import UserError
     from ..diagnosis.pipeline import diagnose
     from ..diagnosis.library import VOCABULARY
@@ -71,6 +73,7 @@ def _cmd_diagnose(a) -> int:
         print(f"dropped in the final refit: {w['effect']} on {w['joint'] or 'the arm'} ({w['reason']})")
     print(f"wrote {a.out}/diagnosis.json, params.json, report.md" + ("" if a.no_plot else " and plots"))
     print("next: " + "\n      ".join(r["next_steps"][:2]))
+    print(f"cost: {meter.cost().text()}")
     return 0
 
 

@@ -120,7 +120,7 @@ class PayloadChange(Candidate):
         lo, hi = self.time_interval(p)
         return {"time": {"std": max(p["time"] - lo, hi - p["time"]) / 1.96, "ci95": [lo, hi]}}
 
-    def derived(self, p: dict) -> dict:
+    def derived(self, p: dict, cov=None) -> dict:
         before = self._mass_before()
         lo, hi = self.time_interval(p)
         out = {"direction": "picked up" if p["mass"] > 0 else "put down", "mass_before": before,

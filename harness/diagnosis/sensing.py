@@ -217,7 +217,7 @@ class JointCompliance(SensedMotion):
             return 0.0, math.nan
         return 1.0 / k, std_k / (k * k)             # delta method: d(1/k) = dk / k^2
 
-    def derived(self, p: dict) -> dict:
+    def derived(self, p: dict, cov=None) -> dict:
         k = p["stiffness"]
         tau = self.tau_rows()
         top = float(np.max(np.abs(tau[self.ctx.ds.valid]))) if len(tau) else math.nan
