@@ -96,12 +96,8 @@ class LinkInertial(Candidate):
         return li.dynamic_params(*li.inertial_of_theta(np.asarray(theta, float)))
 
     def design(self, nl):
-        key = tuple(np.round(nl, 12))
-        if key not in self._cache:
-            if len(self._cache) > 64:
-                self._cache.clear()
-            self._cache[key] = self.Y() @ (self.pi(nl) - self.pi0)
-        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+        b = self.keyed(tuple(np.round(nl, 12)), lambda: self.Y() @ (self.pi(nl) - self.pi0))
+        return b, np.zeros((self.ctx.ds.N, self.ctx.n, 0))
 
     def nl_jacobian(self, nl) -> np.ndarray:
         """d(torque change)/d(theta), (N, n, 10): the link's regressor times the log-Cholesky Jacobian."""

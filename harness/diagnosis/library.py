@@ -41,6 +41,10 @@ NESTED = {(name, rich) for name in VOCABULARY
 #: between them below the practical floor is no difference (selection.Selector.indistinguishable)
 EQUIVALENT = {(name, other) for name in VOCABULARY for other in fx.EFFECTS[name].diagnosis.equivalent_to}
 
+#: nonlinear values whose design a candidate keeps (Candidate.keyed): a grid step's neighbours and the
+#: refinement's last iterates
+KEYED = 8
+
 #: [rad/s] a joint whose 95th-percentile speed is below this does not move (no friction/inertia candidates)
 MOVING = 0.05
 
@@ -146,6 +150,21 @@ class Candidate:
 
     def __post_init__(self):
         pass
+
+    def keyed(self, key, make, limit: int = KEYED):
+        """The design of one nonlinear value, from a cache of the ``limit`` most recently used values.
+
+        A grid search and its refinement visit dozens of values per step, and a step revisits few of
+        them; unbounded, these (N, n, p) arrays held most of a UR10e diagnosis's 2.4 GB."""
+        cache = self._cache
+        if key in cache:
+            cache[key] = cache.pop(key)                # most recently used last (dicts keep order)
+            return cache[key]
+        valued = [k for k in cache if not isinstance(k, str)]   # str keys: the fixed columns, warm starts
+        for k in valued[:max(0, len(valued) - limit + 1)]:
+            del cache[k]
+        cache[key] = value = make()
+        return value
 
     @classmethod
     def applies(cls, ctx: Context) -> bool:
@@ -263,16 +282,15 @@ class Stribeck(Friction):
         return [np.array([v]) for v in np.geomspace(lo, hi, 12)]
 
     def design(self, nl):
-        key = round(float(nl[0]), 12)
-        if key not in self._cache:
-            self._cache[key] = self._one_joint(self._cols({"fs_minus_fc": 0.0, "vs": float(nl[0])}))
+        cols = self.keyed(round(float(nl[0]), 12),
+                          lambda: self._one_joint(self._cols({"fs_minus_fc": 0.0, "vs": float(nl[0])})))
         base = self._cache.get("base")
         if base is None and self.existing():
             spec = fx.EFFECTS[self.effect]
             old, band, j = self.existing(), self.ctx.band, self.joint
             col = self.ctx.phys(lambda s: spec.torque(s.q[:, j], s.qd[:, j], old, band)[:, None], j)
             self._cache["base"] = base = -self._one_joint(col)[:, :, 0]
-        return base, self._cache[key]
+        return base, cols
 
     def parameters(self, lin, nl):
         return {"fs_minus_fc": float(lin[0]), "vs": float(nl[0])}
@@ -398,11 +416,9 @@ class Delay(Candidate):
 
     def design(self, nl):
         d = float(nl[0])
-        key = round(d, 12)
-        if key not in self._cache:
-            self._cache[key] = self.ctx.s0 * (self.ctx._delayed(self.ctx.Xf, np.full(self.ctx.n, d))
-                                              - self.ctx.X)
-        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+        b = self.keyed(round(d, 12), lambda: self.ctx.s0 * (self.ctx._delayed(self.ctx.Xf, np.full(self.ctx.n, d))
+                                                            - self.ctx.X))
+        return b, np.zeros((self.ctx.ds.N, self.ctx.n, 0))
 
     def parameters(self, lin, nl):
         return {"delay": float(nl[0])}

@@ -51,17 +51,15 @@ class Drift(Friction):
         return [np.array([v]) for v in np.geomspace(lo, hi, 16)]
 
     def design(self, nl):
-        key = round(float(nl[0]), 12)
-        if key not in self._cache:
-            self._cache[key] = self._one_joint(self._cols({"fc_start": 0.0, "fc_end": 0.0,
-                                                           "time_constant": float(nl[0])}))
+        cols = self.keyed(round(float(nl[0]), 12), lambda: self._one_joint(self._cols(
+            {"fc_start": 0.0, "fc_end": 0.0, "time_constant": float(nl[0])})))
         base = self._cache.get("base")
         if base is None and self.existing():
             spec = fx.EFFECTS[self.effect]
             old, band, j = self.existing(), self.ctx.band, self.joint
             col = self.ctx.phys(lambda s: spec.torque(s.qd[:, j], old, t=s.t, band=band)[:, None], j)
             self._cache["base"] = base = -self._one_joint(col)[:, :, 0]
-        return base, self._cache[key]
+        return base, cols
 
     def parameters(self, lin, nl):
         return {"fc_start": float(lin[0]), "fc_end": float(lin[1]), "time_constant": float(nl[0])}

@@ -72,11 +72,8 @@ class ArmInertials(Candidate):
 
     def design(self, nl):
         key = tuple(np.round(nl, 12))
-        if key not in self._cache:
-            if len(self._cache) > 16:
-                self._cache.clear()
-            self._cache[key] = self.Y() @ (self.pi(nl) - self.pi0)
-        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+        b = self.keyed(key, lambda: self.Y() @ (self.pi(nl) - self.pi0))
+        return b, np.zeros((self.ctx.ds.N, self.ctx.n, 0))
 
     def nl_jacobian(self, nl) -> np.ndarray:
         """d(torque change)/d(theta), (N, n, 10 L): the regressor times the log-Cholesky Jacobian."""

@@ -116,18 +116,14 @@ class SensedMotion(Candidate):
 
     def design(self, nl):
         x = float(nl[0])
-        key = round(x, 15)
-        if key not in self._cache:
-            if len(self._cache) > 48:
-                keep = {k: self._cache[k] for k in ("col", "last") if k in self._cache}
-                self._cache.clear()
-                self._cache.update(keep)
-            ctx, ds = self.ctx, self.ctx.ds
+        ctx, ds = self.ctx, self.ctx.ds
+
+        def make():
             full = [ds.filtered(s, ctx.model_torque(s, *ctx.states(s, **{self.field: self.values(x)})))
                     for s in ds.segments]
-            self._cache[key] = (ctx.s0 * ctx._delayed(full, ctx.d0) - ctx.s0 * ctx.X
-                                if x != self.x0 else np.zeros((ds.N, ctx.n)))
-        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+            return (ctx.s0 * ctx._delayed(full, ctx.d0) - ctx.s0 * ctx.X
+                    if x != self.x0 else np.zeros((ds.N, ctx.n)))
+        return self.keyed(round(x, 15), make), np.zeros((ds.N, ctx.n, 0))
 
     def refine(self, r: np.ndarray, w: np.ndarray, rows, J, project=None) -> np.ndarray:
         """Weighted LS of x for the residual r (fit rows, joints J): Gauss-Newton with the linearised
@@ -249,11 +245,9 @@ class Lag(Candidate):
 
     def design(self, nl):
         T = max(float(nl[0]), 0.0)
-        key = round(T, 12)
-        if key not in self._cache:
-            ctx = self.ctx
-            self._cache[key] = ctx.s0 * (ctx._delayed(ctx.Xf, ctx.d0, np.full(ctx.n, T)) - ctx.X)
-        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+        ctx = self.ctx
+        b = self.keyed(round(T, 12), lambda: ctx.s0 * (ctx._delayed(ctx.Xf, ctx.d0, np.full(ctx.n, T)) - ctx.X))
+        return b, np.zeros((ctx.ds.N, ctx.n, 0))
 
     def existing(self):
         T = float(self.ctx.lag0[0])
