@@ -6,8 +6,14 @@ vocabulary need another signal of the same sample:
 * ``load_dependent_friction``: tau_f = mu |tau_j| sgn(qd_j), tau_j the torque the joint
   transmits (the harmonic-drive effect: gearbox losses grow with the load). The observer uses
   the measured torque of the sample (corrected by torque_offset/torque_scale, i.e. its estimate
-  of the drive torque), the plant the drive torque its controller applies over the step (which
-  is what its sensor reports), diagnosis the parallel-filtered measured torque.
+  of the drive torque; it has no acceleration to model it from), the plant the drive torque its
+  controller applies over the step (which is what its sensor reports). Diagnosis regresses on the
+  *modelled* torque (:func:`modelled_signal_friction`): a regressor made of the measured torque of
+  the same sample holds that sample's noise, which then "explains" the noise. The law is the same
+  one solved for the modelled torque: tau_j = tau_rest + mu |tau_j| s (s = sgn(qd), tau_rest the
+  model's torque without this friction) gives tau_j = tau_rest / (1 - mu sgn(tau_rest) s), so the
+  friction is mu |tau_rest| s / (1 - mu sgn(tau_rest) s); where the model is right and the sensor
+  noiseless, that is exactly mu |tau_meas| s.
 * ``friction_drift``: a Coulomb level relaxing with time (joints warming up),
   fc(t) = fc_end + (fc_start - fc_end) exp(-t / time_constant), t [s] since the recording's
   start: the observer's first sample (the FMU's or the offline run's start), the plant's
@@ -67,6 +73,14 @@ class LoadDependentFriction(SignalFriction):
             raise ModelError(f"effect '{self.name}': the regressor needs the measured joint torque")
         return {"mu": np.abs(ctx.tau_meas[:, j]) * fr.smooth_sign(ctx.qd[:, j], ctx.band)}
 
+    def torque_of_rest(self, qd, values, tau_rest, band=fr.DEFAULT_ZERO_VELOCITY_BAND):
+        """The friction when the transmitted torque is tau_rest + this friction (the law solved for a
+        modelled torque, see the module doc): mu |tau_rest| s / (1 - mu sgn(tau_rest) s)."""
+        s = fr.smooth_sign(qd, band)
+        tau_rest = np.asarray(tau_rest, float)
+        mu = float(values["mu"])
+        return mu * np.abs(tau_rest) * s / (1.0 - mu * np.sign(tau_rest) * s)
+
 
 @dataclass(frozen=True)
 class FrictionDrift(SignalFriction):
@@ -99,3 +113,26 @@ class FrictionDrift(SignalFriction):
         e = self.decay(ctx.t, values["time_constant"])
         s = fr.smooth_sign(ctx.qd[:, j], ctx.band)
         return {"fc_start": e * s, "fc_end": (1.0 - e) * s}
+
+
+def modelled_signal_friction(terms: list, t, qd, tau_rest, band: float = fr.DEFAULT_ZERO_VELOCITY_BAND):
+    """(N, n) a model's signal friction when the transmitted torque is the modelled one.
+
+    ``terms``: per joint [(SignalFriction, values)] (ArmModel.signal_friction); ``tau_rest`` (N, n):
+    the model's torque without them. Time-dependent terms add; the load-dependent ones see the
+    modelled torque with those included and are solved for it (their mu summed:
+    :meth:`LoadDependentFriction.torque_of_rest`).
+    """
+    qd = np.asarray(qd, float)
+    out = np.zeros(qd.shape)
+    for j, jt in enumerate(terms):
+        mu = 0.0
+        for spec, values in jt:
+            if isinstance(spec, LoadDependentFriction):
+                mu += float(values["mu"])
+            else:
+                out[:, j] += spec.torque(qd[:, j], values, t=t, band=band)
+        if mu:
+            load = next(spec for spec, _ in jt if isinstance(spec, LoadDependentFriction))
+            out[:, j] += load.torque_of_rest(qd[:, j], {"mu": mu}, tau_rest[:, j] + out[:, j], band)
+    return out

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from cobot_observer_core import effects as fx
 
-from .stats import dm_test
+from .stats import Hac, dm_test
 
 #: rule (c'): smallest normalised dissipation of a joint's total friction torque
 MIN_DISSIPATION = 0.2
@@ -57,14 +57,14 @@ def dissipation_problem(ctx, fit, cand) -> str | None:
             "work is not friction; left unexplained)")
 
 
-def harm_p(e, pred_before, pred_after, rows, j: int, min_lag: int) -> float:
+def harm_p(e, pred_before, pred_after, rows, j: int, hac: Hac) -> float:
     """One-sided HAC DM p value of 'joint j's held-out squared error is larger after'."""
     r0 = (e - pred_before)[rows, j]
     r1 = (e - pred_after)[rows, j]
     d = r1 * r1 - r0 * r0
     if not np.any(d):
         return 1.0
-    return dm_test(d, min_lag)[1]
+    return dm_test(d, hac)[1]
 
 
 def harm_problem(selector, pred_before, pred_after, alpha: float, joints=None) -> str | None:
@@ -75,7 +75,7 @@ def harm_problem(selector, pred_before, pred_after, alpha: float, joints=None) -
         b, a = selector.rmse(pred_before, j), selector.rmse(pred_after, j)
         if a <= b * (1 + 1e-9):
             continue
-        p = harm_p(e, pred_before, pred_after, rows, j, selector.min_lag)
+        p = harm_p(e, pred_before, pred_after, rows, j, selector.hac)
         if p < alpha:
             bad.append(f"{names[j]} {b:.4g} → {a:.4g} N·m (DM p = {p:.2g})")
     return ("significantly worsens the held-out fit of " + ", ".join(bad)) if bad else None

@@ -40,7 +40,7 @@ def final_model(sel: Selection, selector: Selector) -> Final:
             w = selector.weights(fit.pred)
         terms = polish(terms, e, w, fit_rows, J)
         fit = solve(terms, e, w, fit_rows, J)
-        unc = uncertainty(fit, e, w, fit_rows, selector.min_lag) if terms else []
+        unc = uncertainty(fit, e, w, fit_rows, selector.hac) if terms else []
         bad = final_check(selector, terms, fit, unc, w)
         if bad is None:
             break
@@ -58,7 +58,7 @@ def final_model(sel: Selection, selector: Selector) -> Final:
         f["worse_within_tolerance"] = [
             {"joint": names[j], "without": selector.rmse(pred_wo, j), "with": selector.rmse(fit.pred, j),
              "tolerance": selector.harm_tolerance(j),
-             "p_worse": harm_p(e, pred_wo, fit.pred, selector.test_rows, j, selector.min_lag)}
+             "p_worse": harm_p(e, pred_wo, fit.pred, selector.test_rows, j, selector.hac)}
             # rises below 1e-9 relative are floating-point round-off of the joint refit, not changes
             for j in range(n) if selector.rmse(fit.pred, j) > selector.rmse(pred_wo, j) * (1 + 1e-9)]
         findings.append(f)
@@ -108,7 +108,8 @@ def _finding(ctx: Context, sel: Selector, t: Term, k: int, fit: Fit, unc: dict, 
     share = ((rb[names[main]] ** 2 - ra[names[main]] ** 2) / nominal[names[main]] ** 2
              if nominal[names[main]] > 0 else None)
     cov = unc.pop("_cov", None)
-    uncertainty = {key: {"std": s, "ci95": [_v(p, key) - 1.96 * s, _v(p, key) + 1.96 * s]}
+    z = unc.pop("_crit", 1.96)                        # fixed-b critical value of the 95 % interval
+    uncertainty = {key: {"std": s, "ci95": [_v(p, key) - z * s, _v(p, key) + z * s]}
                    for key, s in unc.items()}
     derived = _derived(cand, p, cov)
     label = cand.variable()[0]

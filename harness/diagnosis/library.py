@@ -24,6 +24,7 @@ import numpy as np
 import pinocchio as pin
 from cobot_observer_core import effects as fx
 from cobot_observer_core.model import ArmModel
+from cobot_observer_core.signal_friction import LoadDependentFriction, modelled_signal_friction
 
 from .signals import Dataset, Segment
 
@@ -40,40 +41,60 @@ MOVING = 0.05
 
 
 class Context:
-    """The nominal model evaluated on the data set: residual e and shared signals."""
+    """The nominal model evaluated on the data set: residual e and shared signals.
 
-    def __init__(self, ds: Dataset, model: ArmModel):
+    ``transmitted``: the joint torque the load-dependent friction sees: "model" (default) the
+    modelled one, the law solved for it (``signal_friction.modelled_signal_friction``), so that no
+    column holds the measured torque of its own sample (and with it that sample's noise); "measured"
+    the measured torque as the observer uses it (for the parameter file's check only).
+    """
+
+    def __init__(self, ds: Dataset, model: ArmModel, transmitted: str = "model"):
         self.ds, self.model = ds, model
         self.n = model.n
         self.names = model.joint_names
         self.band = model.settings.zero_velocity_band
         self.s0, self.o0, self.d0 = model.torque_scale, model.torque_offset, model.time_delay
+        self.transmitted = transmitted
         dyn = model.dynamics
         self.Xf = []           # per segment: parallel-filtered physical torque at full rate
         self._tau_joint = {}   # per segment: the joint torque the friction of tau sees (tau_joint)
+        self._rest = {}        # per segment: modelled torque without load-dependent friction (drift in)
         for s in ds.segments:
             tau = np.array([dyn.inverse_dynamics(q, qd, qdd) for q, qd, qdd in zip(s.q, s.qd, s.qdd)])
             tau += model.friction_torque(s.q, s.qd)
-            if model.has_signal_friction():
+            if model.has_signal_friction() and transmitted == "measured":
                 tau += model.signal_friction_torque(s.t, s.qd, self.tau_joint(s))
+            elif model.has_signal_friction():
+                no_load = [[(spec, v) for spec, v in jt if not isinstance(spec, LoadDependentFriction)]
+                           for jt in model.signal_friction]
+                self._rest[id(s)] = tau + modelled_signal_friction(no_load, s.t, s.qd, tau, self.band)
+                tau = tau + modelled_signal_friction(model.signal_friction, s.t, s.qd, tau, self.band)
+            else:
+                self._rest[id(s)] = tau
+            if transmitted == "model":
+                self._tau_joint[id(s)] = tau
             self.Xf.append(ds.filtered(s, tau))
         self.X = self._delayed(self.Xf, self.d0)       # rows of tau_phys(t - d0)
         self.tau_model = self.s0 * self.X + self.o0
         self.e = ds.tau - self.tau_model               # the residual to explain
+        if ds.noise_process is None and transmitted == "model":
+            ds.estimate_noise(self.e)                  # the noise level and process (noise.py)
         self.G = np.array([dyn.gravity(q) for q in ds.q])
         self._payload_Y = None
 
     def tau_joint(self, s: Segment) -> np.ndarray:
-        """(Nf, n) the measured torque at full rate, parallel-filtered and corrected for the nominal
-        offset and scale: the torque the joints transmit, as load_dependent_friction sees it.
-
-        The measured torque is noisy and the regressor |tau| sgn(qd) takes it in (errors in
-        variables): filtered at the analysis cutoff, what remains is the in-band noise (about
-        sigma sqrt(2 cutoff / fs)), which biases |tau| only where tau crosses zero.
-        """
+        """(Nf, n) the torque the joints transmit at full rate, as load_dependent_friction sees it:
+        the modelled one (default), or the parallel-filtered measured one corrected for the nominal
+        offset and scale (``transmitted="measured"``, the observer's law)."""
         if id(s) not in self._tau_joint:
             self._tau_joint[id(s)] = (self.ds.filtered(s, s.tau_raw) - self.o0) / self.s0
         return self._tau_joint[id(s)]
+
+    def tau_rest(self, s: Segment) -> np.ndarray:
+        """(Nf, n) the modelled transmitted torque without any load-dependent friction (the torque
+        that friction is solved for, :class:`.library_friction.LoadFriction`)."""
+        return self._rest[id(s)]
 
     def _delayed(self, full, delay):
         if not np.any(delay):

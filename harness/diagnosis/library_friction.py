@@ -1,8 +1,13 @@
 """Candidates of the friction effects of the joint torque and of time (registry: signal_friction.py).
 
-* :class:`LoadFriction` (``load_dependent_friction``): one linear column
-  |tau_joint| sgn(qd) per joint, tau_joint the parallel-filtered measured torque
-  (:meth:`.library.Context.tau_joint`); added to a nominal mu like the other linear laws.
+* :class:`LoadFriction` (``load_dependent_friction``): mu (the total, replacing a nominal entry) by
+  grid + refine, the torque being the registry's law solved for the *modelled* transmitted torque,
+  mu |tau_rest| s / (1 - mu sgn(tau_rest) s) (:meth:`.library.Context.tau_rest`: the nominal model's
+  torque without load-dependent friction). Not the measured torque: a column made of the measured
+  torque of its own row holds that row's noise, and on held-out rows it "predicts" the noise it
+  contains (on nominal recordings with AR(1) noise it was accepted, mu 0.15-0.36). The observer's
+  law, mu |tau_meas| s, is the same law where the model is right: the parameter file's check
+  (diagnosis.json -> check_params_file.observer_law) reports how far it is from the fit.
 * :class:`Drift` (``friction_drift``): (fc_start, fc_end) linear, the time constant by grid +
   refine (as Stribeck's vs); t restarts at each recording's start. It replaces a nominal entry.
 
@@ -16,28 +21,53 @@ import numpy as np
 from cobot_observer_core import effects as fx
 from cobot_observer_core import friction as fr
 
-from .library import Friction, LinearFriction
+from .library import Friction
 
 
 #: largest load-dependent friction coefficient a diagnosis accepts as physical: a gearbox
-#: efficiency of at least 50 % (harmonic drives: typically 60-90 %). Why a bound at all: the
-#: regressor |tau_meas| sgn(qd) contains the residual itself (tau_meas = tau_model + e), so where
-#: the model torque is small mu -> 1 reproduces any residual of the sign of qd ("the joint's whole
-#: torque is friction"): a Coulomb level or an offset of a joint moving one way would be taken for it.
+#: efficiency of at least 50 % (harmonic drives: typically 60-90 %); the fit's grid spans 0..MU_MAX
 MU_MAX = 0.5
 
 
-class LoadFriction(LinearFriction):
-    """load_dependent_friction: mu added to the nominal value (physical: 0 <= mu <= MU_MAX)."""
+class LoadFriction(Friction):
+    """load_dependent_friction: mu (total) on the modelled transmitted torque (physical: 0 <= mu <= MU_MAX)."""
+
+    def __post_init__(self):
+        self.lin_names, self.nl_names = [], ["mu"]
+        self.nl_bounds = [(0.0, MU_MAX)]
+
+    def nl_grid(self):
+        return [np.array([v]) for v in np.linspace(0.0, MU_MAX, 6)]
+
+    def design(self, nl):
+        mu = float(nl[0])
+        key = round(mu, 12)
+        if key not in self._cache:
+            spec = fx.EFFECTS[self.effect]
+            j, band, mu0 = self.joint, self.ctx.band, float(self.existing().get("mu", 0.0))
+
+            def fun(s):
+                qd, rest = s.qd[:, j], self.ctx.tau_rest(s)[:, j]
+                return (spec.torque_of_rest(qd, {"mu": mu}, rest, band)
+                        - spec.torque_of_rest(qd, {"mu": mu0}, rest, band))[:, None]
+            self._cache[key] = self._one_joint(self.ctx.phys(fun, j))[:, :, 0]
+        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+
+    def parameters(self, lin, nl):
+        return {"mu": float(nl[0])}
 
     def physical(self, p):
-        return super().physical(p) and p["mu"] <= MU_MAX
+        return 0.0 <= p["mu"] <= MU_MAX
+
+    def magnitudes(self, p, unc):
+        """Rule (e): the change of mu from the nominal value."""
+        return [("mu", p["mu"] - float(self.existing().get("mu", 0.0)), float(unc.get("mu", float("nan"))))]
 
     def variable(self):
         j = self.joint
-        x = self.ctx.ds.columns(lambda s: np.abs(self.ctx.tau_joint(s)[:, j]) * fr.smooth_sign(s.qd[:, j],
-                                                                                               self.ctx.band))
-        return f"|tau[{self.joint_name}]| sgn(qd) [N·m]", x
+        x = self.ctx.ds.columns(lambda s: np.abs(self.ctx.tau_rest(s)[:, j]) * fr.smooth_sign(s.qd[:, j],
+                                                                                              self.ctx.band))
+        return f"|model torque[{self.joint_name}]| sgn(qd) [N·m]", x
 
 
 class Drift(Friction):

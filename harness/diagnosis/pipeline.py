@@ -25,6 +25,7 @@ from .library import Context, build_library
 from .locate import bursts, locate
 from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
+from .stats import Hac, hac_for
 from .unexplained import rule_text as unexplained_rule, summary, unexplained
 from ..outputs import staged_output, write_json
 from ..progress import bar
@@ -63,17 +64,38 @@ def friction_level(ctx: Context, fit) -> np.ndarray:
     return np.percentile(np.abs(tau_f[ds.valid]), 99, axis=0)
 
 
-def selector_lag(ds, opt: Options) -> int:
-    """The HAC minimum bandwidth in rows (as the selection uses it)."""
-    dt = np.median(np.diff(ds.t[ds.seg_id == ds.seg_id[0]]))
-    return max(1, round(opt.hac_min_window / dt))
+def selector_lag(ds, opt: Options) -> Hac:
+    """The HAC settings of the selection (stats.Hac: blocks, bandwidth floor, noise process)."""
+    return hac_for(ds, opt.hac_min_window)
 
 
-def model_rmse(urdf, params, ds, rows) -> np.ndarray:
-    """Held-out RMSE per joint of a model (URDF + parameter file) on the same filtered data."""
-    ctx = Context(ds, load_model(urdf, params))
+def model_rmse(urdf, params, ds, rows, transmitted: str = "model") -> np.ndarray:
+    """Held-out RMSE per joint of a model (URDF + parameter file) on the same filtered data
+    (``transmitted="measured"``: its load-dependent friction on the measured torque, as the observer)."""
+    ctx = Context(ds, load_model(urdf, params), transmitted)
     r = ctx.e[rows]
     return np.sqrt(np.mean(r * r, axis=0))
+
+
+def new_params_have_load_friction(params) -> bool:
+    return any(e.get("effect") == "load_dependent_friction" for e in params.to_dict().get("effects", []))
+
+
+#: the observer's load-dependent friction uses the measured torque: its held-out RMSE may differ from
+#: the fit's (which uses the modelled torque) by about mu x the residual; it must stay within this
+#: fraction of the fit's RMSE, plus the joint's in-band noise (checked in tests)
+OBSERVER_LAW_TOLERANCE = 0.5
+
+
+def observer_law_check(urdf, params_file, ds, rows, after: np.ndarray, names: list[str]) -> dict:
+    """The written parameter file with its load-dependent friction evaluated as the observer does
+    (on the measured torque) against the fit (on the modelled torque), held-out RMSE per joint."""
+    obs = model_rmse(urdf, params_file, ds, rows, transmitted="measured")
+    dev = np.abs(obs - after)
+    bound = OBSERVER_LAW_TOLERANCE * after + ds.noise
+    return {"rmse_after_measured_torque": dict(zip(names, obs.tolist())),
+            "max_abs_difference": float(dev.max()), "tolerance": dict(zip(names, bound.tolist())),
+            "within_tolerance": bool(np.all(dev <= bound))}
 
 
 def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str | Path], out: str | Path,
@@ -132,6 +154,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
                  "notes": [n for s in ds.segments for n in s.notes]},
         "data_warnings": data_warnings,
         "noise_in_band": dict(zip(names, ds.noise.tolist())),
+        "noise": ds.noise_process.summary(names),          # level, whiteness, how measured (noise.py)
         "torque_rms_held_out": dict(zip(names, np.sqrt(np.mean(ds.tau[test] ** 2, axis=0)).tolist())),
         "locate": loc_before,
         "locate_after": {j: {k: v for k, v in d.items() if k in ("residual_rms", "relative")}
@@ -153,9 +176,13 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         save_params(new_params, stage / "params.json")
         # the written file, reloaded through load_model, must reproduce the fitted residual
         check = model_rmse(urdf, stage / "params.json", ds, test)
+        after = np.array([final.rmse_after[j] for j in names])
         result["check_params_file"] = {
             "rmse_after_from_params_file": dict(zip(names, check.tolist())),
-            "max_abs_difference": float(np.max(np.abs(check - np.array([final.rmse_after[j] for j in names]))))}
+            "max_abs_difference": float(np.max(np.abs(check - after)))}
+        if new_params_have_load_friction(new_params):
+            result["check_params_file"]["observer_law"] = observer_law_check(urdf, stage / "params.json", ds, test,
+                                                                             after, names)
         if compare is not None:
             cmp = model_rmse(urdf, compare, ds, test)
             result["compare"] = {"params_file": str(compare), "rmse": dict(zip(names, cmp.tolist()))}

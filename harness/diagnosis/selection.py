@@ -56,7 +56,7 @@ from .profile import TOP, adopt, rerank
 from .fitting import Fit, Term, fit_candidate, refit_nl, solve, weighted_sse  # noqa: F401  (re-exported)
 from .library import NESTED, Candidate, Context
 from .signals import Options
-from .stats import dm_test, encompassing, weighted_corr
+from .stats import dm_test, encompassing, hac_for, weighted_corr
 from .uncertainty import Z95, magnitude_problem, magnitudes, uncertainty  # noqa: F401  (re-exported)
 RULE = ("greedy forward selection on held-out data: at each step every remaining candidate is fitted (with the "
         "effects accepted so far) on the fit data and scored on the held-out data; the one with the largest "
@@ -64,8 +64,9 @@ RULE = ("greedy forward selection on held-out data: at each step every remaining
         ">= {rel:.0%} of itself and the torque it explains there, sqrt(RMSE_before² - RMSE_after²), is "
         ">= max({abs:g} N·m, {nf:g} x the joint's in-band noise level), "
         "(b) the one-sided Harvey-Leybourne-Newbold forecast-encompassing test (held-out residual before "
-        "regressed on the candidate's held-out prediction; Newey-West HAC variance, bandwidth >= {hac:g} s "
-        "and >= the decorrelation lag; Student-t with T/L-1 dof) gives p x K < {alpha:g}, K = number of "
+        "regressed on the candidate's held-out prediction; HAC variance with the quadratic-spectral kernel, "
+        "Andrews' AR(1) plug-in bandwidth (>= {hac:g} s) on VAR(1)-prewhitened scores and a fixed-b reference, "
+        "and the variance the estimated noise process gives it: both must reject) gives p x K < {alpha:g}, K = number of "
         "candidates tried in that step (Bonferroni), (c) its parameters are physical and, for friction, the joint's "
         "total friction torque with it dissipates (mean(tau_f·qd) > 0 and >= {diss:.0%} of mean|tau_f·qd|), "
         "(d) no joint's held-out "
@@ -138,8 +139,7 @@ class Selector:
         ds = ctx.ds
         self.e = ctx.e
         self.fit_rows, self.test_rows = ds.fit_rows, ds.test_rows
-        dt = np.median(np.diff(ds.t[ds.seg_id == ds.seg_id[0]]))
-        self.min_lag = max(1, round(opt.hac_min_window / dt))
+        self.hac = hac_for(ds, opt.hac_min_window)       # HAC settings and the noise process (stats.py)
         self.noise = ds.noise
         self.floor = np.maximum(opt.min_gain, opt.noise_floor * self.noise)
 
@@ -191,8 +191,8 @@ class Selector:
         r0 = (self.e - pred_cur)[te][:, J]
         r1 = (self.e - new)[te][:, J]
         d = np.sum((r0 * r0 - r1 * r1) * w[J] ** 2, axis=1)
-        _, p_dm, _ = dm_test(d, self.min_lag)
-        _, stat, p, _ = encompassing(r0, r1, w[J], self.min_lag)
+        _, p_dm, _ = dm_test(d, self.hac)
+        _, stat, p, _ = encompassing(r0, r1, w[J], self.hac.on(te, J))
         before = {int(j): self.rmse(pred_cur, j) for j in range(self.ctx.n)}
         after = {int(j): self.rmse(new, j) for j in range(self.ctx.n)}
         own = cand.joints
@@ -241,7 +241,7 @@ class Selector:
 
     def interval_problem(self, tr: "Trial", w: np.ndarray) -> str | None:
         """Rule (e) on the trial's fit: None when its magnitude is resolved, else why not."""
-        unc = uncertainty(tr.fit, self.e, w, self.fit_rows, self.min_lag)[-1]
+        unc = uncertainty(tr.fit, self.e, w, self.fit_rows, self.hac)[-1]
         k = len(tr.fit.terms) - 1
         return magnitude_problem(tr.cand, tr.fit.term_params(k), unc)
 
@@ -383,7 +383,7 @@ class Selector:
         J = np.union1d(best.cand.joints, other.cand.joints)
         e_o = (self.e - other.fit.pred)[te][:, J]
         e_b = (self.e - best.fit.pred)[te][:, J]
-        return encompassing(e_o, e_b, self.w[J], self.min_lag)[2]
+        return encompassing(e_o, e_b, self.w[J], self.hac.on(te, J))[2]
 
     def contains(self, rich: Trial, simple: Trial) -> bool:
         """Is ``simple`` (fewer parameters) a special case of ``rich`` on this data?"""

@@ -14,6 +14,10 @@ Per recording:
 5. mark each row as fit or held-out: a chronological split of every recording
    (first ``1 - holdout`` fit, the rest held out, with a ``gap`` between them),
    or, with separate validation recordings, all of those held out.
+
+The noise level (``Dataset.noise``) and the noise process the statistics test against come from
+:mod:`.noise` (state-matched differences of the nominal residual), once the nominal model's residual
+exists (``Dataset.estimate_noise``, called by ``library.Context``).
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ from scipy.interpolate import CubicSpline
 from scipy.signal import butter, sosfiltfilt
 
 from ..recording import Recording, RecordingError
+from .noise import estimate, white_extrapolation
 
 
 @dataclass
@@ -39,7 +44,7 @@ class Options:
     min_rel_gain: float = 0.05    # practical floor relative to the joint's current held-out RMSE
     noise_floor: float = 1.0      # practical floor in multiples of the joint's in-band torque noise
     max_delay: float = 0.05       # [s] largest time_delay considered
-    hac_min_window: float = 1.0   # [s] smallest HAC bandwidth (residuals are correlated that long)
+    hac_min_window: float = 1.0   # [s] smallest HAC (QS kernel) bandwidth
     ambiguity_corr: float = 0.9   # |corr| of two fitted effects above which they may be confused
     max_findings: int = 40
     effects: tuple[str, ...] | None = None   # candidate effects (None = all)
@@ -78,8 +83,24 @@ class Dataset:
         self.qdd = np.concatenate([s.qdd[s.rows] for s in segments])
         self.test = np.concatenate([s.role for s in segments])
         self.valid = np.ones(len(self.t), dtype=bool)    # False = excluded (collision-like burst)
+        # sample index of every row in its segment (in units of the segment's decimation step)
+        self.grid = np.concatenate([s.rows // max(1, int(round(np.median(np.diff(s.rows)))) if len(s.rows) > 1
+                                                  else 1) for s in segments])
         self.tau = self.columns(lambda s: s.tau_raw)
-        self.noise = self._noise_level()
+        self.noise_white = white_extrapolation(self)     # as if white (the fallback, and for comparison)
+        self.noise_process = None      # noise.NoiseProcess, from the nominal residual (estimate_noise)
+
+    @property
+    def noise(self) -> np.ndarray:
+        """In-band torque noise std per joint [N*m] (:mod:`.noise`): from state-matched differences of
+        the nominal residual once :meth:`estimate_noise` ran, else extrapolated from above the cutoff."""
+        if self.noise_process is None:
+            return self.noise_white
+        return self.noise_process.std
+
+    def estimate_noise(self, e: np.ndarray) -> None:
+        """The noise process of these recordings from the nominal model's residual e (N, n)."""
+        self.noise_process = estimate(self, e)
 
     @property
     def N(self) -> int:
@@ -126,21 +147,6 @@ class Dataset:
                 y[:, j] = cs(tt)[:, j]
             out.append(y)
         return np.concatenate(out)
-
-    def _noise_level(self) -> np.ndarray:
-        """In-band torque noise per joint [N*m], from the torque content above the cutoff.
-
-        For white noise of std sigma, tau - F(tau) has variance ~sigma^2 (1 - 2 fc/fs);
-        the noise left in the analysis band is ~sigma sqrt(2 fc/fs). The median
-        absolute deviation keeps steps and bursts from inflating the estimate.
-        """
-        vals = []
-        for s in self.segments:
-            hp = s.tau_raw - self.filtered(s, s.tau_raw)
-            frac = min(0.9, 2 * self.cutoff / s.fs)
-            sigma = 1.4826 * np.median(np.abs(hp - np.median(hp, axis=0)), axis=0) / np.sqrt(1 - frac)
-            vals.append(sigma * np.sqrt(frac))
-        return np.max(np.array(vals), axis=0)
 
     def segment_slices(self, mask: np.ndarray | None = None) -> list[tuple[int, np.ndarray]]:
         """(segment index, row indices) per segment, optionally restricted to a mask."""

@@ -8,10 +8,15 @@ from cobot_observer_core import effects as fx
 
 from .fitting import Fit
 from .library import Candidate
-from .stats import sandwich
+from .stats import Hac, sandwich
 
-#: z of the two-sided 95 % interval used by rule (e)
+#: z of the two-sided 95 % interval used by rule (e) (the fixed-b one of the fit, ``_crit``, is larger)
 Z95 = 1.96
+
+
+def crit_of(unc: dict) -> float:
+    """The critical value of a fit's 95 % intervals (its fixed-b one, else 1.96)."""
+    return float(unc.get("_crit", Z95))
 
 
 def magnitudes(cand: Candidate, p: dict, unc: dict) -> list[tuple[str, float, float]]:
@@ -49,7 +54,7 @@ def magnitudes(cand: Candidate, p: dict, unc: dict) -> list[tuple[str, float, fl
                 if A > 0:
                     g[idx[a]], g[idx[b]] = x / A, y / A
                 out.append((name, A, float(math.sqrt(max(0.0, g @ C @ g)))))
-        return [max(out, key=lambda m: m[1] - Z95 * m[2])] if out else []
+        return [max(out, key=lambda m: m[1] - crit_of(unc) * m[2])] if out else []
     return [(k, change[k], float(unc.get(k, float("nan")))) for k in keys]
 
 
@@ -64,11 +69,12 @@ def _nl_of(cand: Candidate, p: dict) -> np.ndarray:
 
 def magnitude_problem(cand: Candidate, p: dict, unc: dict) -> str | None:
     """None when every tested magnitude's 95 % interval excludes zero (rule (e)), else the reason."""
+    z = crit_of(unc)
     for name, size, std in magnitudes(cand, p, unc):
         if not math.isfinite(std):
             return f"{name}: no confidence interval (its standard error is not finite)"
-        if abs(size) <= Z95 * std:
-            return (f"{name}: the 95% interval {size - Z95 * std:.3g} .. {size + Z95 * std:.3g} "
+        if abs(size) <= z * std:
+            return (f"{name}: the 95% interval {size - z * std:.3g} .. {size + z * std:.3g} "
                     f"includes zero (the fitted size is not resolved by the data)")
     return None
 
@@ -91,8 +97,12 @@ def _term_pred(cand: Candidate, nl: np.ndarray, theta: np.ndarray) -> np.ndarray
     return (0.0 if b is None else b) + (C @ theta if C.shape[2] else 0.0)
 
 
-def uncertainty(fit: Fit, e, w, rows, min_lag: int) -> list[dict]:
-    """Per term: {parameter: std} from the HAC sandwich over all parameters (delta method)."""
+def uncertainty(fit: Fit, e, w, rows, hac: Hac) -> list[dict]:
+    """Per term: {parameter: std} from the HAC sandwich over all parameters (delta method).
+
+    The std is that of :func:`.stats.sandwich` (kernel HAC, at least what the noise process gives);
+    ``_crit`` is the critical value of the 95 % interval (fixed-b, >= 1.96): estimate +- _crit x std.
+    """
     N, n = e.shape
     cols, index = [], []
     for k, t in enumerate(fit.terms):
@@ -116,7 +126,7 @@ def uncertainty(fit: Fit, e, w, rows, min_lag: int) -> list[dict]:
         return out
     Jm = np.stack(cols, axis=2)[rows]
     r = (e - fit.pred)[rows]
-    cov = sandwich(Jm, r, w, min_lag)
+    cov, crit = sandwich(Jm, r, w, hac.on(rows, np.arange(n)))
     for k, t in enumerate(fit.terms):
         idx = [m for m, (kk, _, _) in enumerate(index) if kk == k]
         lin_idx = [m for m in idx if index[m][1] == "lin"]
@@ -134,4 +144,5 @@ def uncertainty(fit: Fit, e, w, rows, min_lag: int) -> list[dict]:
         var = np.einsum("ij,jk,ik->i", D, sub, D)
         out[k] = {key: float(math.sqrt(max(v, 0.0))) for key, v in zip(keys, var)}
         out[k]["_cov"] = (keys, D @ sub @ D.T, v0)
+        out[k]["_crit"] = crit
     return out

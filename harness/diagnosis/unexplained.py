@@ -5,16 +5,18 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
 * sized: ``rmse`` [N·m] and ``fraction`` = rmse_after² / rmse_before² (the share of the
   nominal residual power the diagnosis left unexplained, clipped to 0..1);
 * compared with the noise floor the tool estimates (``Dataset.noise``, the in-band torque
-  noise): ``above_noise`` when rmse >= :data:`ABOVE_NOISE` x that noise, i.e. the residual
-  power is at least 9 x the noise power (on the noise-only plant recording of the tests the
-  ratio is 0.99-1.71 per joint);
+  noise from state-matched differences, :mod:`.noise`: what the residual does that is not a
+  function of the state; a drifting, coloured sensor noise counts in full, not only its content
+  above the cutoff): ``above_noise`` when rmse >= :data:`ABOVE_NOISE` x that noise, i.e. the
+  residual power is at least 9 x the noise power; ``noise_white`` says whether that noise is white
+  in band (the summary says so, with numbers, when it is not);
 * located (``where``: the state regions and time windows of :func:`.locate.regions` /
   :func:`.locate.windows` on the held-out residual);
 * described (``structure``): the patterns the tool can state, each with its measure and a
   significance test, found stepwise (:func:`describe`: the strongest passing pattern is listed and
-  subtracted, the rest tested again). A pattern is listed only if its HAC test (Newey-West,
-  bandwidth >= 1 s and >= the scores' decorrelation lag, F or t with T/L - 1 dof) gives
-  p x K < :data:`ALPHA` (Bonferroni within its family: K = every period x joint angle scanned
+  subtracted, the rest tested again). A pattern is listed only if its HAC test
+  (:func:`.stats.ols_wald`: quadratic-spectral kernel on prewhitened scores with a fixed-b F
+  reference, and the noise process's chi2; both must reject) gives p x K < :data:`ALPHA` (Bonferroni within its family: K = every period x joint angle scanned
   for ``periodic``, the number of other patterns for the rest), and it removes at least
   :data:`MIN_SHARE` of the residual power still left and :data:`MIN_TOTAL_SHARE` of the whole
   (for ``at_reversals``: R² of the regression of r² >= MIN_SHARE):
@@ -37,12 +39,13 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from scipy import stats
 
 from .locate import regions, windows
-from .stats import bandwidth, long_run_cov
+from .stats import Hac, ols_wald
 
 #: "well above the noise floor": held-out RMSE >= this x the in-band noise (power >= 9 x)
 ABOVE_NOISE = 3.0
@@ -60,35 +63,18 @@ ALPHA = 0.01
 MIN_RANGE = 0.2
 
 
-def _hac_wald(X: np.ndarray, y: np.ndarray, test: list[int], min_lag: int) -> tuple[np.ndarray, float, float]:
-    """OLS y = X b with a Newey-West covariance; Wald F test of b[test] = 0.
+def _hac_wald(X: np.ndarray, y: np.ndarray, test: list[int], hac: Hac) -> tuple[np.ndarray, float, float]:
+    """OLS y = X b with a HAC covariance; Wald test of b[test] = 0 (:func:`.stats.ols_wald`: kernel
+    HAC with a fixed-b F reference and, with a noise model, the noise process's chi2; the larger p).
 
-    Returns (b, R² of the fit, p value with F(len(test), T/L - 1)).
+    Returns (b, R² of the fit, p value).
     """
-    T = len(y)
-    b, *_ = np.linalg.lstsq(X, y, rcond=None)
-    res = y - X @ b
-    yc = y - y.mean()
-    den = float(yc @ yc)
-    r2 = 1.0 - float(res @ res) / den if den > 0 else 0.0
-    s = X * res[:, None]
-    L = bandwidth(s, min_lag)
-    S = long_run_cov(s, L)
-    Binv = np.linalg.pinv(X.T @ X)
-    V = Binv @ S @ Binv
-    sub = V[np.ix_(test, test)]
-    bt = b[test]
-    try:
-        W = float(bt @ np.linalg.solve(sub, bt))
-    except np.linalg.LinAlgError:
-        return b, r2, 1.0
-    df = max(1, T // max(L, 1) - 1)
-    return b, r2, float(stats.f.sf(W / len(test), len(test), df))
+    return ols_wald(X, y, test, hac)
 
 
-def _one_sided(X: np.ndarray, y: np.ndarray, min_lag: int) -> tuple[np.ndarray, float, float]:
+def _one_sided(X: np.ndarray, y: np.ndarray, hac: Hac) -> tuple[np.ndarray, float, float]:
     """OLS y = X b; one-sided HAC t test of b[1] > 0. Returns (b, R², p)."""
-    b, r2, p2 = _hac_wald(X, y, [1], min_lag)
+    b, r2, p2 = _hac_wald(X, y, [1], hac)
     # the F(1, df) p value is two-sided; halve it in the direction of the alternative
     return b, r2, (p2 / 2 if b[1] > 0 else 1.0 - p2 / 2)
 
@@ -103,7 +89,7 @@ def harmonic_columns(ds, k: int, max_periods: int = MAX_PERIODS) -> np.ndarray:
     return ds.columns(fun)
 
 
-def periodic_patterns(names: list[str], y: np.ndarray, rows: np.ndarray, min_lag: int, cols: dict) -> list[dict]:
+def periodic_patterns(names: list[str], y: np.ndarray, rows: np.ndarray, hac: Hac, cols: dict) -> list[dict]:
     """Per moving joint angle k: the periods per turn m whose harmonic pair explains most of the
     residual y (the periodogram peak, by R² of r = a sin + b cos + c), with its HAC Wald test."""
     out = []
@@ -125,7 +111,7 @@ def periodic_patterns(names: list[str], y: np.ndarray, rows: np.ndarray, min_lag
         r2 = (a * sy + b * cy) / den
         i = int(np.argmax(r2))
         X = np.column_stack([H[rows, i], H[rows, M + i], np.ones(len(y))])
-        coef, share, p = _hac_wald(X, y, [0, 1], min_lag)
+        coef, share, p = _hac_wald(X, y, [0, 1], hac)
         out.append({"pattern": "periodic", "variable": f"q[{names[k]}]", "joint_angle": names[k],
                     "periods_per_turn": i + 1, "share": share, "p": p,
                     "measure": {"periods_per_turn": i + 1, "amplitude": math.hypot(coef[0], coef[1])},
@@ -146,7 +132,7 @@ def independent_columns(A: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
     return U[:, :r] * S[:r]
 
 
-def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray) -> list[dict]:
+def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, hac: Hac, tau: np.ndarray) -> list[dict]:
     """Growth with |tau_j|, |qd_j|, |qdd_j|; concentration at j's velocity reversals (r: (N,)).
 
     Growth: r = a x + b |x| sgn(qd_j) + c |x| + d (x = tau_j, qd_j or qdd_j: a gain-like, a
@@ -165,7 +151,7 @@ def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int,
         B = independent_columns(np.column_stack([(c - c.mean()) / np.ptp(ax) for c in cols]))
         X = np.column_stack([B, one])                   # centred: the fit is zero-mean
         k = B.shape[1]
-        coef, _, p = _hac_wald(X, y, list(range(k)), min_lag)
+        coef, _, p = _hac_wald(X, y, list(range(k)), hac)
         hi, lo = ax >= np.percentile(ax, 80), ax <= np.percentile(ax, 50)
         ratio = math.sqrt(np.mean(z[hi]) / max(np.mean(z[lo]), 1e-30)) if hi.any() and lo.any() else float("nan")
         out.append({"pattern": "grows_with", "variable": name, "p": p, "_X": X,
@@ -176,14 +162,14 @@ def envelope_patterns(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int,
         rev = qd < 0.1 * v95
         tf = float(rev.mean())
         if 0.02 <= tf <= 0.98:
-            b, r2, p = _one_sided(np.column_stack([one, rev.astype(float)]), z, min_lag)
+            b, r2, p = _one_sided(np.column_stack([one, rev.astype(float)]), z, replace(hac, squared=True))
             lift = float(z[rev].sum() / max(z.sum(), 1e-30)) / tf
             out.append({"pattern": "at_reversals", "variable": "|qd|", "share": r2, "p": p,
                         "measure": {"lift": lift, "time_fraction": tf}})
     return out
 
 
-def trend_pattern(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int) -> dict | None:
+def trend_pattern(ds, r: np.ndarray, rows: np.ndarray, j: int, hac: Hac) -> dict | None:
     """A drift of the residual's mean over time (one slope, an intercept per recording; r: (N,))."""
     sl = ds.segment_slices(rows)
     if not sl:
@@ -199,7 +185,7 @@ def trend_pattern(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int) -> 
         y[k:k + len(idx)] = r[idx]
         span = max(span, float(np.ptp(ds.t[idx])))
         k += len(idx)
-    b, r2, p = _hac_wald(X, y, [0], min_lag)
+    b, r2, p = _hac_wald(X, y, [0], hac)
     # R² of the slope alone: the intercepts are not a pattern
     yc = np.concatenate([y[X[:, 1 + m] > 0] - y[X[:, 1 + m] > 0].mean() for m in range(len(sl))])
     share = 1.0 - float(np.sum((yc - b[0] * np.concatenate(
@@ -213,7 +199,7 @@ def trend_pattern(ds, r: np.ndarray, rows: np.ndarray, j: int, min_lag: int) -> 
 MAX_PATTERNS = 4
 
 
-def offset_pattern(ds, y: np.ndarray, rows: np.ndarray, min_lag: int) -> dict:
+def offset_pattern(ds, y: np.ndarray, rows: np.ndarray, hac: Hac) -> dict:
     """A non-zero mean of the residual: HAC t test of the mean, with a time slope per recording in
     the regression (so that a drift does not make the test's variance)."""
     idx = np.flatnonzero(rows)
@@ -223,12 +209,12 @@ def offset_pattern(ds, y: np.ndarray, rows: np.ndarray, min_lag: int) -> dict:
         m = np.isin(idx, sidx)
         col[m] = ds.t[idx[m]] - ds.t[idx[m]].mean()
         X.append(col)
-    c, _, p = _hac_wald(np.column_stack(X), y[idx], [0], min_lag)
+    c, _, p = _hac_wald(np.column_stack(X), y[idx], [0], hac)
     return {"pattern": "offset", "variable": "1", "p": p, "measure": {"mean": float(c[0])},
             "fitted": np.full(len(idx), float(c[0])), "order": idx}
 
 
-def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_lag: int, tau: np.ndarray,
+def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, hac: Hac, tau: np.ndarray,
              cols: dict) -> list[dict]:
     """The significant patterns of joint j's residual, strongest first.
 
@@ -242,14 +228,15 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
     """
     y = r[:, j].copy()
     test_idx = np.flatnonzero(rows)
+    hac = hac.on(rows, [j])
     p0 = float(np.mean(y[rows] ** 2)) or 1e-30
     out, used, K = [], set(), None
     for _ in range(MAX_PATTERNS):
-        cand = periodic_patterns(names, y, rows, min_lag, cols) + envelope_patterns(ds, y, rows, j, min_lag, tau)
-        tr = trend_pattern(ds, y, rows, j, min_lag)
+        cand = periodic_patterns(names, y, rows, hac, cols) + envelope_patterns(ds, y, rows, j, hac, tau)
+        tr = trend_pattern(ds, y, rows, j, hac)
         if tr is not None:
             cand.append(tr)
-        cand.append(offset_pattern(ds, y, rows, min_lag))
+        cand.append(offset_pattern(ds, y, rows, hac))
         if K is None:                 # Bonferroni per family: periodic (every period x angle), the others
             K = {"periodic": sum(c.get("tried", 1) for c in cand if c["pattern"] == "periodic"),
                  "other": sum(1 for c in cand if c["pattern"] != "periodic")}
@@ -275,7 +262,7 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
         used.add((best["pattern"], best["variable"]))
         if best["pattern"] == "grows_with":
             best["not_told_apart"] = told_apart(best, [c for c in ok if c is not best and c["pattern"] == "grows_with"],
-                                                y, rows, min_lag)
+                                                y, rows, hac)
         fitted = best.pop("fitted", None)
         if fitted is not None:
             y[best.get("order", test_idx)] -= fitted
@@ -286,7 +273,7 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, min_
     return out
 
 
-def told_apart(best: dict, others: list[dict], y: np.ndarray, rows: np.ndarray, min_lag: int) -> list[str]:
+def told_apart(best: dict, others: list[dict], y: np.ndarray, rows: np.ndarray, hac: Hac) -> list[str]:
     """The variables of other passing ``grows_with`` patterns that the data cannot tell from ``best``'s.
 
     Growth with |tau| and with |qd| look alike where the torque follows the speed; which fits a
@@ -298,7 +285,7 @@ def told_apart(best: dict, others: list[dict], y: np.ndarray, rows: np.ndarray, 
     X_best = best["_X"]
     for c in others:
         left = y[rows] - c["fitted"]
-        _, _, p = _hac_wald(X_best, left, list(range(X_best.shape[1] - 1)), min_lag)
+        _, _, p = _hac_wald(X_best, left, list(range(X_best.shape[1] - 1)), hac)
         if not p < ALPHA:
             out.append(c["variable"])
     return out
@@ -327,9 +314,12 @@ def summary(result: dict) -> str:
     nf = len(result["findings"])
     found = (f"{nf} effect(s) accepted" if nf else "No effect of the vocabulary passed the acceptance rule")
     above = [j for j in result["joints"] if un[j]["above_noise"]]
+    noise = result.get("noise", {})
+    colored = ("" if all(x.get("white", True) for x in noise.get("joints", {}).values())
+               else " " + noise.get("statement", ""))
     if not above:
         return (f"{found}; every joint's held-out residual is at the noise level (below {ABOVE_NOISE:g} x its "
-                "in-band torque noise): nothing is left to explain" + (" after them." if nf else "."))
+                "in-band torque noise): nothing is left to explain" + (" after them." if nf else ".") + colored)
     parts = []
     for j in sorted(above, key=lambda j: -un[j]["rmse"]):
         u = un[j]
@@ -341,7 +331,7 @@ def summary(result: dict) -> str:
                      f"RMSE ({u['ratio_to_noise']:.0f} x the noise), {what}")
     return (f"{found}, but {len(above)} joint(s) stay well above the noise (held-out RMSE >= {ABOVE_NOISE:g} x "
             "in-band noise), with physics outside the vocabulary or not resolved on this data: "
-            + "; ".join(parts) + ".")
+            + "; ".join(parts) + "." + colored)
 
 
 def _growth_variables(c: dict) -> str:
@@ -366,7 +356,7 @@ def pattern_text(c: dict) -> str:
             f"there, {m['time_fraction']:.0%} of the time)")
 
 
-def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: int, G: np.ndarray,
+def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, hac: Hac, G: np.ndarray,
                 rmse_before: dict[str, float], tau_model: np.ndarray) -> dict:
     """The ``unexplained`` block of diagnosis.json (see the module doc).
 
@@ -392,9 +382,11 @@ def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, min_lag: 
             "above_noise": above,
             "noise": noise,
             "ratio_to_noise": rmse / noise if noise > 0 else None,
+            # is that noise white in band? (noise.py; a coloured one makes a residual look structured)
+            "noise_white": bool(ds.noise_process.white(j)) if ds.noise_process is not None else None,
             "where": {"regions": [g for g in reg if g["lift"] >= 1.5][:3] if above else [],
                       "windows": windows(ds, r, rows, j) if above else []},
-            "structure": describe(ds, names, r, rows, j, min_lag, tau_model, cols),
+            "structure": describe(ds, names, r, rows, j, hac, tau_model, cols),
         }
     return out
 
@@ -404,6 +396,7 @@ def rule_text() -> str:
             f"torque noise; a residual pattern (periodic in a joint angle, 1..{MAX_PERIODS} periods per turn; "
             f"growing with |tau|, |qd| or |qdd| (RMS >= {MIN_GROWTH:g} x larger in the top fifth); a trend in "
             "time; an offset; concentrated at velocity reversals) is "
-            f"listed when its HAC test (Newey-West, bandwidth >= 1 s, F or t with T/L - 1 dof) gives p x K < "
+            "listed when its HAC test (quadratic-spectral kernel, Andrews' plug-in bandwidth >= 1 s on prewhitened "
+            "scores, fixed-b F reference, and the estimated noise process's chi2: both must reject) gives p x K < "
             f"{ALPHA:g} (Bonferroni within its family) and, found stepwise, it removes >= {MIN_SHARE:.0%} of the "
             f"residual power still left and >= {MIN_TOTAL_SHARE:.0%} of the whole")
