@@ -129,13 +129,18 @@ class NoiseProcess:
                if self.estimated else self.method)
         if not colored:
             return f"The torque noise is white in the analysis band on every joint ({how})."
-        parts = [f"{names[j]}: {self.std[j]:.2g} N·m, {1 - self.white_share[j]:.0%} of it correlated over "
-                 f"{self.corr_time[j]:.2g} s, long-run variance {self.long_run_ratio(j):.0f} x that of white noise, "
-                 f"spectral flatness {self.flatness(j):.2f} (white: 1)" for j in colored]
-        return ("The torque noise is not white in the analysis band (" + "; ".join(parts) + "); "
-                f"the extrapolation from above the cutoff as if white would give "
-                + ", ".join(f"{names[j]} {self.white_extrapolation[j]:.2g}" for j in colored)
-                + f" N·m ({how}).")
+
+        def span(vals, fmt):
+            lo, hi = min(vals), max(vals)
+            return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else f"{fmt.format(lo)}-{fmt.format(hi)}"
+        return (f"The torque noise is not white in the analysis band on {', '.join(names[j] for j in colored)}: "
+                f"{span([self.std[j] for j in colored], '{:.2g}')} N·m in band, "
+                f"{span([100 * (1 - self.white_share[j]) for j in colored], '{:.0f}')} % of it correlated over "
+                f"{span([self.corr_time[j] for j in colored], '{:.2g}')} s (long-run variance "
+                f"{span([self.long_run_ratio(j) for j in colored], '{:.0f}')} x that of white noise of the same "
+                f"size, spectral flatness {span([self.flatness(j) for j in colored], '{:.2f}')} where white noise "
+                f"gives 1); extrapolated from above the cutoff as if white it would be "
+                f"{span([self.white_extrapolation[j] for j in colored], '{:.2g}')} N·m ({how}).")
 
 
 # ---------------------------------------------------------------------------------------------

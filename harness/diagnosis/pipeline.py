@@ -81,18 +81,21 @@ def new_params_have_load_friction(params) -> bool:
     return any(e.get("effect") == "load_dependent_friction" for e in params.to_dict().get("effects", []))
 
 
-#: the observer's load-dependent friction uses the measured torque: its held-out RMSE may differ from
-#: the fit's (which uses the modelled torque) by about mu x the residual; it must stay within this
-#: fraction of the fit's RMSE, plus the joint's in-band noise (checked in tests)
-OBSERVER_LAW_TOLERANCE = 0.5
-
-
 def observer_law_check(urdf, params_file, ds, rows, after: np.ndarray, names: list[str]) -> dict:
     """The written parameter file with its load-dependent friction evaluated as the observer does
-    (on the measured torque) against the fit (on the modelled torque), held-out RMSE per joint."""
+    (on the measured torque) against the fit (on the modelled torque), held-out RMSE per joint.
+
+    The two laws differ by mu (|tau_meas| - |tau_model|) sgn(qd), and ||a| - |b|| <= |a - b|: the
+    observer's residual differs from the fit's by at most mu x the fit's residual, so the tolerance
+    on joint j is mu_j x its held-out RMSE (0 where it has no load-dependent friction) + 1e-9 N·m.
+    """
     obs = model_rmse(urdf, params_file, ds, rows, transmitted="measured")
+    mu = np.zeros(len(names))
+    model = load_model(urdf, params_file)
+    for j, terms in enumerate(model.signal_friction):
+        mu[j] = sum(float(v["mu"]) for spec, v in terms if spec.name == "load_dependent_friction")
     dev = np.abs(obs - after)
-    bound = OBSERVER_LAW_TOLERANCE * after + ds.noise
+    bound = mu * after + 1e-9
     return {"rmse_after_measured_torque": dict(zip(names, obs.tolist())),
             "max_abs_difference": float(dev.max()), "tolerance": dict(zip(names, bound.tolist())),
             "within_tolerance": bool(np.all(dev <= bound))}

@@ -352,8 +352,11 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
           f"= d/dt of the filtered qd; measured torque and every model column through the same zero-phase "
           f"{result['options']['cutoff']:g} Hz filter (parallel filtering), decimated to about "
           f"{10 * result['options']['cutoff']:g} Hz, {result['options']['trim']:g} s trimmed at both ends. "
-          "Parameter uncertainty: Newey-West HAC sandwich covariance of the weighted least-squares estimate "
-          "(nonlinear parameters through their Jacobian, derived ones by the delta method)."), "",
+          "Parameter uncertainty: HAC sandwich covariance of the weighted least-squares estimate (quadratic-"
+          "spectral kernel on prewhitened scores, at least what the estimated noise process gives; 95 % intervals "
+          "with the fixed-b critical value; nonlinear parameters through their Jacobian, derived ones by the "
+          "delta method)."), "",
           "In-band torque noise per joint [N·m]: "
-          + ", ".join(f"{j} {_fmt(v)}" for j, v in result["noise_in_band"].items()), ""]
+          + ", ".join(f"{j} {_fmt(v)}" for j, v in result["noise_in_band"].items())
+          + (f" ({result['noise']['method']}). {result['noise']['statement']}" if result.get("noise") else ""), ""]
     (stage / "report.md").write_text("\n".join(L) + "\n", encoding="utf-8")

@@ -124,6 +124,16 @@ def block_sums(s: np.ndarray, m: int) -> np.ndarray:
     return out
 
 
+def kernel_lrv(u: np.ndarray, S: float) -> np.ndarray:
+    """sum_k k_QS(k / S) Gamma_u(k) (Gamma_u(k) = sum_t u_{t+k} u_t', both signs of k) of demeaned u (T, p)."""
+    u = np.asarray(u, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    G = _autocov(u)
+    k = qs_kernel(np.arange(len(u)) / S)
+    return G[0] + np.einsum("k,kab->ab", k[1:], G[1:] + np.transpose(G[1:], (0, 2, 1)))
+
+
 def _autocov(u: np.ndarray) -> np.ndarray:
     """G[k] = sum_t u[t+k] u[t]' (k = 0..T-1) of demeaned u (T, p), by FFT."""
     T = len(u)
@@ -162,11 +172,8 @@ def long_run(s: np.ndarray, hac: Hac) -> LongRun:
         A = U @ np.diag(np.minimum(sv, PW_CAP)) @ Vt
     u = v[1:] - v[:-1] @ A.T
     S = max(1.3221 * (_ar1_alpha2(u) * (T - 1)) ** 0.2, hac.min_bandwidth, 1e-6)
-    G = _autocov(u)
-    k = qs_kernel(np.arange(len(u)) / S)
-    Om = G[0] + np.einsum("k,kab->ab", k[1:], G[1:] + np.transpose(G[1:], (0, 2, 1)))
     Binv = np.linalg.inv(np.eye(p) - A)
-    omega = Binv @ Om @ Binv.T * (T / (T - 1))
+    omega = Binv @ kernel_lrv(u, S) @ Binv.T * (T / (T - 1))
     b = min(1.0, S / T)
     return LongRun(omega, b, *fixed_b(b))
 
