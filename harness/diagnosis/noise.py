@@ -3,29 +3,42 @@
 Unmodelled physics is a function of the state (q, qd, qdd); sensor noise is not. Where the motion
 revisits a state at another time, the difference of the residual between the two visits holds no
 physics, only noise (a difference-based variance estimator in the state space: Rice 1984; the Gamma
-test, Stefansson, Koncar & Jones 1997, Evans & Jones 2002). Per joint j, with e the nominal model's
-residual on the analysis rows:
+test, Stefansson, Koncar & Jones 1997, Evans & Jones 2002). On the nominal model's residual e, per
+joint j (:func:`estimate`):
 
-1. **pairs**: for every row i the ``N_NEIGHBOURS`` rows nearest in the standardised state
-   z = (q, qd, qdd) / std among the rows at least ``min_sep`` seconds away (or in another recording,
-   whose noise is independent);
-2. **level** (Gamma test): gamma_k = 1/2 var(e_i - e_nn_k(i)) against delta_k = mean |z_i - z_nn_k(i)|^2,
-   k = 1..N_NEIGHBOURS, fitted by a line; its intercept (the difference variance of a perfect state
-   match) is the in-band noise variance. The variance is a robust one (1.4826 MAD)^2, so that
-   collision-like bursts do not inflate it;
-3. **autocovariance**: along the matched passes, gamma(k) = 1/2 mean[D_i(0) D_i(k)] with
-   D_i(k) = e_{i+k} - e_{nn(i)+k}; it is fitted by white noise through the analysis filter plus a
-   first-order Gauss-Markov (AR(1)) drift of correlation time ``corr_time`` (non-negative weights),
-   the shape being scaled to the level of step 2. ``min_sep`` grows to 4 x the correlation time found
-   (and the lag range to 3 x), so that the two visits' noise is independent.
+1. **pairs** (:func:`neighbours`, :func:`refine`): for every row i the ``N_NEIGHBOURS`` points nearest
+   in the standardised state z = (q, qd, qdd) / std of the moving joints, among the rows at least
+   ``min_sep`` seconds away (or in another recording, whose noise is independent), with a preference
+   for the nearer in time (``TIME_WEIGHT``: slow changes of the physics differ less over a shorter
+   time); each match is moved to the nearest point of its pass (linear between two rows);
+2. a friction level drifting in time, c_j(t) sgn(qd_j), is not a function of the state either, but it
+   changes sign with the motion, which sensor noise does not: it is fitted to the pairs' differences
+   and removed (:func:`friction_level_drift`);
+3. **level** (:func:`gamma_test`): gamma_k = 1/2 var(e_i - e_nn_k(i)) against delta_k = mean |dz|^2,
+   k = 1..N_NEIGHBOURS, fitted by a line; its intercept (the difference variance of a perfect
+   match) is the in-band noise variance. The variance is that of the differences' Gaussian core
+   (iterated 3-sigma clipping): pairs across a change of the physics (a payload picked up, a
+   collision-like burst) are outliers, not noise;
+4. **autocovariance** (:func:`run_acov`): along the matched passes, gamma(k) = 1/2 mean[D(0) D(k)],
+   D(k) = e_{i+k} - e_{nn(i)+k} (passes with an outlier anywhere left out), fitted by white noise
+   through the analysis filter plus a first-order Gauss-Markov (AR(1)) drift of correlation time
+   ``corr_time`` (non-negative weights, :func:`fit_shape`), scaled to the level of step 3.
+   ``min_sep`` grows to 4 x the correlation time found (the lag range to 3 x), so that the two
+   visits' noise is independent.
 
-Where the recordings do not revisit their states (median match distance above ``MAX_DISTANCE``), the
-noise is taken from the torque content above the cutoff, extrapolated into the band as if it were
-white (what the tool did before), and ``method`` says so.
+The noise is called "not white" (:meth:`NoiseProcess.white`) when its long-run variance is at least
+``NOT_WHITE_RATIO`` x that of white noise of the same in-band variance and at least
+``NOT_WHITE_SHARE`` of that variance is correlated. Where nothing moves or the recordings do not
+revisit their states (median match distance above ``MAX_DISTANCE``), the noise is taken from the
+torque content above the cutoff, extrapolated into the band as if it were white (what the tool did
+before), and ``method`` says so.
 
-The result is the noise level of rule (a)'s practical floor and of ``unexplained``'s "above noise",
-the statement whether the noise is white, and the noise process the statistics (:mod:`.stats`) test
-against: a residual that is pure coloured noise is then noise, not "physics outside the vocabulary".
+The level is the noise of rule (a)'s practical floor, of the selection's weights and of
+``unexplained``'s "above noise"; it includes the noise the model torque takes in from the measured
+motion (qdd from a noisy qd), which the torque content above the cutoff does not show (on the
+cobot6r plant recordings of the tests, noise on: 1.2-1.6 x that extrapolation on j1-j3). The process
+is what the statistics (:mod:`.stats`) test against: a residual that is pure coloured noise is then
+noise, not "physics outside the vocabulary".
 """
 from __future__ import annotations
 
@@ -46,14 +59,22 @@ MAX_DISTANCE = 0.5
 MAX_QUERIES = 4000
 MAX_RUNS = 1500
 #: [state units] distance a whole recording's duration adds to a match (prefer matches near in time)
-TIME_WEIGHT = 0.1
+TIME_WEIGHT = 1.0
 #: [s] knot spacing of the friction level drift removed before the noise is measured
 DRIFT_KNOTS = 15.0
 #: [rad/s] zero-velocity band of the sign in that drift (friction.smooth_sign)
 DRIFT_BAND = 0.01
+#: differences beyond CLIP robust standard deviations are outliers (changes, bursts), not noise;
+#: CLIP_VAR: the variance of a standard normal clipped there (the correction)
+CLIP = 3.0
+CLIP_VAR = 0.9733
+#: a matched pass with a difference beyond RUN_CLIP robust standard deviations anywhere is left out
+RUN_CLIP = 5.0
 #: the noise is "not white" when its long-run variance is at least this x that of white noise
 #: of the same in-band variance (tests that assumed white noise would be off by >= sqrt of it)
 NOT_WHITE_RATIO = 2.0
+#: ... and at least this share of its in-band variance is correlated (the Gauss-Markov part)
+NOT_WHITE_SHARE = 0.5
 
 
 @dataclass
@@ -109,7 +130,10 @@ class NoiseProcess:
         return float(np.exp(np.mean(np.log(S))) / np.mean(S))
 
     def white(self, j: int) -> bool:
-        return self.long_run_ratio(j) < NOT_WHITE_RATIO
+        """White in band unless most of the variance is correlated and the long-run variance shows it
+        (a small correlated share with a long time is what state-matched differences keep of a slow
+        change of the physics more often than a property of the sensor)."""
+        return self.long_run_ratio(j) < NOT_WHITE_RATIO or self.white_share[j] > 1.0 - NOT_WHITE_SHARE
 
     def summary(self, names: list[str]) -> dict:
         """The ``noise`` block of diagnosis.json."""
@@ -184,19 +208,23 @@ def estimate(ds, e0: np.ndarray) -> NoiseProcess:
     for _ in range(3):
         idx, dist = neighbours(Z, ds.t, ds.seg_id, q, sep, N_NEIGHBOURS, tw)
         good = np.isfinite(dist[:, 0])
+        if good.any():
+            b, lm, d = refine(Z, ds, q[good], idx[good])
+            idx[good], dist[good] = b, d
+            lam = np.zeros(idx.shape)
+            lam[good] = lm
         med = float(np.median(dist[good, 0])) if good.any() else math.inf
         if good.sum() < 50 or med > MAX_DISTANCE:
             break                      # not revisited (this far apart): keep what the last pass found
         good &= dist[:, 0] <= 3 * med                   # rows the motion really revisits
-        e = friction_level_drift(ds, e0, q[good], idx[good, 0])
-        var = gamma_test(e, q[good], idx[good], dist[good])
+        e = friction_level_drift(ds, e0, q[good], idx[good, 0], lam[good, 0])
+        var = gamma_test(e, q[good], idx[good], lam[good], dist[good])
         lags = lag_grid(max(5, int(round(K_s / dt))))
-        qa = q[good][::max(1, int(good.sum()) // MAX_RUNS)]
-        ma = idx[good, 0][::max(1, int(good.sum()) // MAX_RUNS)]
-        runs = run_index(ds, qa, ma, lags)
+        every = max(1, int(good.sum()) // MAX_RUNS)
+        runs = run_index(ds, q[good][::every], idx[good, 0][::every], lam[good, 0][::every], lags)
         share, tau = np.ones(n), np.zeros(n)
         for j in range(n):
-            g, cnt = run_acov(e[:, j], runs)
+            g, cnt = run_acov(e[:, j], runs, float(var[j]))
             share[j], tau[j] = fit_shape(g, cnt, lags, ds.cutoff, fs, step)
         out = NoiseProcess(np.maximum(var, 1e-18), share, tau, white, ds.cutoff,
                            "state-matched differences of the nominal residual (Gamma test)", rates,
@@ -258,25 +286,63 @@ def neighbours(Z, t, seg, query, min_sep: float, k: int, time_weight: float = 0.
     return np.take_along_axis(idx, order, 1), np.take_along_axis(dist, order, 1)
 
 
-def friction_level_drift(ds, e: np.ndarray, query: np.ndarray, match: np.ndarray) -> np.ndarray:
+def refine(Z, ds, query: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each match moved to the nearest point of its pass: the segment to the row before or after it
+    (contiguous rows of one recording), at fraction lam. Returns (base, lam, distance), the match
+    being the point base + lam (0 <= lam < 1) between rows base and base + 1: a linear interpolation
+    of the state, and of the residual there, which leaves a mismatch of second order in the step."""
+    N = ds.N
+    zq = Z[query][:, None, :]
+    base, lam = idx.copy(), np.zeros(idx.shape)
+    dist = np.linalg.norm(Z[idx] - zq, axis=2)
+    for a in (-1, 0):                                   # segments (idx - 1, idx) and (idx, idx + 1)
+        b0 = np.clip(idx + a, 0, N - 2)
+        ok = (idx + a >= 0) & (idx + a <= N - 2)
+        ok &= (ds.seg_id[b0] == ds.seg_id[b0 + 1]) & (ds.grid[b0 + 1] - ds.grid[b0] == 1)
+        v = Z[b0 + 1] - Z[b0]
+        vv = np.maximum(np.sum(v * v, axis=2), 1e-300)
+        f = np.clip(np.sum((zq - Z[b0]) * v, axis=2) / vv, 0.0, 1.0)
+        d = np.linalg.norm(Z[b0] + f[..., None] * v - zq, axis=2)
+        better = ok & (d < dist)
+        base[better], lam[better], dist[better] = b0[better], f[better], d[better]
+    up = lam >= 1.0 - 1e-12                             # the end point: that row itself
+    base[up], lam[up] = base[up] + 1, 0.0
+    return base, lam, dist
+
+
+def at(x: np.ndarray, base: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """x at the points base + lam (linear between rows base and base + 1; lam = 0: row base)."""
+    nxt = np.minimum(base + 1, len(x) - 1)
+    if x.ndim == 1:
+        return (1.0 - lam) * x[base] + lam * x[nxt]
+    return (1.0 - lam)[..., None] * x[base] + lam[..., None] * x[nxt]
+
+
+def friction_level_drift(ds, e: np.ndarray, query: np.ndarray, base: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """e minus the part of it that is a slowly varying friction level, c_j(t) sgn(qd_j).
 
     A friction level that drifts (joints warming up) is not a function of the state either, but it
     changes sign with the motion, which sensor noise does not: for state-matched pairs (i, m),
     e_i - e_m = c(t_i) s_i - c(t_m) s_m + noise, s = sgn(qd_j). c_j(t) (piecewise linear, knots
     every :data:`DRIFT_KNOTS` s of each recording) is fitted to the pairs' differences by least
-    squares and removed, so that ``friction_drift`` is judged against the sensor's noise, not its own.
+    squares (iterated without the pairs that are outliers of the fit: a payload picked up is not a
+    friction level) and removed, so that ``friction_drift`` is judged against the sensor's noise, not
+    its own.
     """
     from cobot_observer_core import friction as fr
     H = _time_hats(ds)
     out = e.copy()
     for j in range(e.shape[1]):
         sj = fr.smooth_sign(ds.qd[:, j], DRIFT_BAND)
-        X = H[query] * sj[query, None] - H[match] * sj[match, None]
-        D = e[query, j] - e[match, j]
+        X = H[query] * sj[query, None] - at(H * sj[:, None], base, lam)
+        D = e[query, j] - at(e[:, j], base, lam)
         if not np.any(X):
             continue
-        beta = np.linalg.lstsq(X, D, rcond=1e-8)[0]
+        keep = np.ones(len(D), dtype=bool)
+        for _ in range(5):                   # least squares on the pairs that are no outliers of its fit
+            beta = np.linalg.lstsq(X[keep], D[keep], rcond=1e-8)[0]
+            r = D - X @ beta
+            keep = np.abs(r) <= CLIP * math.sqrt(_robust_var(r)[0])
         out[:, j] -= (H @ beta) * sj
     return out
 
@@ -298,15 +364,34 @@ def _time_hats(ds) -> np.ndarray:
 
 
 def _robust_var(x: np.ndarray) -> np.ndarray:
-    med = np.median(x, axis=0)
-    return (1.4826 * np.median(np.abs(x - med), axis=0)) ** 2
+    """Per column: the variance of the Gaussian core of x (iterated 3-sigma clipping from the MAD,
+    corrected for the clipping): pairs that straddle a change of the physics (a payload picked up,
+    a collision-like burst) are outliers of the differences and do not count as noise."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    out = np.zeros(x.shape[1])
+    for a in range(x.shape[1]):
+        v = x[:, a] - np.median(x[:, a])
+        s = 1.4826 * float(np.median(np.abs(v)))
+        for _ in range(8):
+            keep = np.abs(v) <= CLIP * s
+            if keep.sum() < 10:
+                break
+            s_new = float(np.sqrt(np.mean(v[keep] ** 2) / CLIP_VAR))
+            if abs(s_new - s) <= 1e-6 * max(s, 1e-300):
+                s = s_new
+                break
+            s = s_new
+        out[a] = s * s
+    return out
 
 
-def gamma_test(e: np.ndarray, query: np.ndarray, idx: np.ndarray, dist: np.ndarray) -> np.ndarray:
+def gamma_test(e: np.ndarray, query: np.ndarray, base: np.ndarray, lam: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Per joint: the intercept of 1/2 var(e_i - e_nn_k) against mean |dz|^2 over k (the noise variance)."""
-    k = idx.shape[1]
+    k = base.shape[1]
     delta = np.array([np.mean(dist[:, m] ** 2) for m in range(k)])
-    gam = np.array([0.5 * _robust_var(e[query] - e[idx[:, m]]) for m in range(k)])      # (k, n)
+    gam = np.array([0.5 * _robust_var(e[query] - at(e, base[:, m], lam[:, m])) for m in range(k)])   # (k, n)
     if np.ptp(delta) <= 1e-12 * max(delta.max(), 1e-300):
         return gam.mean(axis=0)
     A = np.column_stack([np.ones(k), delta])
@@ -316,23 +401,28 @@ def gamma_test(e: np.ndarray, query: np.ndarray, idx: np.ndarray, dist: np.ndarr
     return np.clip(out, 0.05 * gam.min(axis=0), None)
 
 
-def run_index(ds, query: np.ndarray, match: np.ndarray, lags: np.ndarray):
-    """Row indices (i + k, m + k) of the matched passes at the given lags, and where a pass leaves its
-    segment or skips rows (excluded split gap or end): (ii, jj, bad), each (Q, len(lags))."""
+def run_index(ds, query: np.ndarray, base: np.ndarray, lam: np.ndarray, lags: np.ndarray):
+    """Row indices of the matched passes at the given lags (query rows i + k, the partner points
+    base + k + lam), and where a pass leaves its segment or skips rows (the split gap, an end):
+    (ii, jj, lam, bad), each (Q, len(lags))."""
     N = ds.N
-    ii, jj = query[:, None] + lags, match[:, None] + lags
-    ic, jc = np.minimum(ii, N - 1), np.minimum(jj, N - 1)
-    bad = (ii >= N) | (jj >= N)
-    bad |= (ds.seg_id[ic] != ds.seg_id[query][:, None]) | (ds.seg_id[jc] != ds.seg_id[match][:, None])
+    ii, jj = query[:, None] + lags, base[:, None] + lags
+    ic, jc = np.minimum(ii, N - 1), np.minimum(jj, N - 2)
+    bad = (ii >= N) | (jj >= N - 1)
+    bad |= (ds.seg_id[ic] != ds.seg_id[query][:, None]) | (ds.seg_id[jc + 1] != ds.seg_id[base][:, None])
     bad |= (ds.grid[ic] - ds.grid[query][:, None]) != lags
-    bad |= (ds.grid[jc] - ds.grid[match][:, None]) != lags
-    return ic, jc, bad
+    bad |= (ds.grid[jc + 1] - ds.grid[base][:, None]) != lags + 1
+    return ic, jc, np.broadcast_to(lam[:, None], jc.shape), bad
 
 
-def run_acov(x: np.ndarray, runs) -> tuple[np.ndarray, np.ndarray]:
-    """gamma(k) = 1/2 mean[D(0) D(k)], D(k) = x[i+k] - x[m+k] along the matched passes (:func:`run_index`)."""
-    ic, jc, bad = runs
-    D = x[ic] - x[jc]
+def run_acov(x: np.ndarray, runs, var: float) -> tuple[np.ndarray, np.ndarray]:
+    """gamma(k) = 1/2 mean[D(0) D(k)], D(k) = x[i+k] - x[m+k] along the matched passes (:func:`run_index`),
+    over the passes without an outlier of the noise of variance ``var`` (|D(k)| > RUN_CLIP sqrt(2 var)
+    anywhere along them: one of the two passes crosses a change of the physics)."""
+    ic, jc, lam, bad = runs
+    D = x[ic] - at(x, jc, lam)
+    out = np.abs(np.where(bad, 0.0, D)) > RUN_CLIP * math.sqrt(2.0 * max(var, 1e-300))
+    bad = bad | out.any(axis=1, keepdims=True)       # a pass that crosses a change of the physics
     P = np.where(bad, 0.0, D[:, :1] * D)
     cnt = np.sum(~bad, axis=0)
     return 0.5 * P.sum(axis=0) / np.maximum(cnt, 1), cnt
