@@ -133,7 +133,11 @@ class NoiseProcess:
         """White in band unless most of the variance is correlated and the long-run variance shows it
         (a small correlated share with a long time is what state-matched differences keep of a slow
         change of the physics more often than a property of the sensor)."""
-        return self.long_run_ratio(j) < NOT_WHITE_RATIO or self.white_share[j] > 1.0 - NOT_WHITE_SHARE
+        key = ("white", j)
+        if key not in self._cache:
+            self._cache[key] = bool(self.long_run_ratio(j) < NOT_WHITE_RATIO
+                                    or self.white_share[j] > 1.0 - NOT_WHITE_SHARE)
+        return self._cache[key]
 
     def summary(self, names: list[str]) -> dict:
         """The ``noise`` block of diagnosis.json."""

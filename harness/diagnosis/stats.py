@@ -26,10 +26,11 @@ when both say so (an intersection test: its size is at most the smaller of the t
       conservative beyond (tests/test_diagnose_colored_noise.py).
 
 2. **The noise process** (:mod:`.noise`, estimated on the whole recording from state-matched
-   differences): the variance the statistic would have if the residual were that noise, x' Gamma x
-   with Gamma its autocovariance (joints independent); normal / chi2 reference. This is what keeps a
-   drift of the sensor with a correlation time of seconds, which a few seconds of held-out rows
-   cannot tell from structure, from being taken for an effect.
+   differences), on the joints whose noise is not white: the variance the statistic would have if
+   the residual were that noise, x' Gamma x with Gamma its autocovariance (joints independent);
+   normal / chi2 reference. This is what keeps a drift of the sensor with a correlation time of
+   seconds, which a few seconds of held-out rows cannot tell from structure, from being taken for an
+   effect. (White noise is left to the kernel part, which resolves it.)
 
 Used by rule (b) (:func:`encompassing`), rule (d') and the logged DM p values (:func:`dm_test`: kernel
 part only; a more liberal "worse" test only makes acceptance harder), the sandwich uncertainty of rule
@@ -206,9 +207,12 @@ def fixed_b(b: float) -> tuple[float, float]:
 def noise_quad(X: np.ndarray, hac: Hac, weights: np.ndarray | None = None) -> np.ndarray | None:
     """sum_j w_j^2 X_j' Gamma_j X_j for X (T, m, p) on ``hac.rows`` x ``hac.joints`` (None: no noise model).
 
-    Gamma_j: joint j's noise autocovariance between the rows (zero across segments).
+    Gamma_j: joint j's noise autocovariance between the rows (zero across segments). Only joints whose
+    noise is not white (``NoiseProcess.white``) count: white noise decorrelates within a fraction of a
+    second, which the kernel HAC of the rows at hand resolves (tests/test_diagnose_colored_noise.py);
+    a noise correlated over seconds is what a few seconds of rows cannot tell from structure.
     """
-    if not hac.with_noise:
+    if not hac.with_noise or all(hac.noise.white(int(j)) for j in hac.joints):
         return None
     X = np.asarray(X, dtype=float)
     if X.ndim == 2:
@@ -226,6 +230,8 @@ def noise_quad(X: np.ndarray, hac: Hac, weights: np.ndarray | None = None) -> np
         fs, step = hac.rates[int(sgm)]
         nfft = 1 << int(math.ceil(math.log2(2 * span)))
         for a, j in enumerate(hac.joints):
+            if hac.noise.white(int(j)):
+                continue                      # white noise: the kernel HAC of the rows sees it (see below)
             Xa = X[sel, a, :]
             cols = np.flatnonzero(np.any(Xa != 0, axis=0))
             if not len(cols):
