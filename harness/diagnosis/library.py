@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 from cobot_observer_core import effects as fx
 from cobot_observer_core.model import ArmModel
+from cobot_observer_core.signal_friction import LoadDependentFriction, modelled_signal_friction
 
 from .signals import Dataset, Segment
 
@@ -50,34 +51,45 @@ MOVING = 0.05
 
 
 class Context:
-    """The nominal model evaluated on the data set: residual e and shared signals."""
+    """The nominal model evaluated on the data set: residual e and shared signals.
 
-    def __init__(self, ds: Dataset, model: ArmModel):
+    ``transmitted``: the joint torque the load-dependent friction sees: "model" (default) the
+    modelled one, the law solved for it (``signal_friction.modelled_signal_friction``), so that no
+    column holds the measured torque of its own sample (and with it that sample's noise); "measured"
+    the measured torque as the observer uses it (for the parameter file's check only).
+    """
+
+    def __init__(self, ds: Dataset, model: ArmModel, transmitted: str = "model"):
         self.ds, self.model = ds, model
         self.n = model.n
         self.names = model.joint_names
         self.band = model.settings.zero_velocity_band
         self.s0, self.o0, self.d0 = model.torque_scale, model.torque_offset, model.time_delay
         self.lag0 = np.asarray(model.sensing.lag, dtype=float)   # torque_lag of the nominal model
+        self.transmitted = transmitted
         dyn = model.dynamics
         self.Xf = []           # per segment: parallel-filtered physical torque at full rate
         self._tau_joint = {}   # per segment: the joint torque the friction of tau sees (tau_joint)
+        self._rest = {}        # per segment: modelled torque without load-dependent friction (drift in)
         for s in ds.segments:
-            self.Xf.append(ds.filtered(s, self.model_torque(s, *self.states(s))))
+            tau, rest = self._torques(s, *self.states(s))
+            if rest is not None:
+                self._rest[id(s)] = rest
+            if transmitted == "model":
+                self._tau_joint[id(s)] = tau
+            self.Xf.append(ds.filtered(s, tau))
         self.X = self._delayed(self.Xf, self.d0)       # rows of [L tau_phys](t - d0)
         self.tau_model = self.s0 * self.X + self.o0
         self.e = ds.tau - self.tau_model               # the residual to explain
+        if ds.noise_process is None and transmitted == "model":
+            ds.estimate_noise(self.e)                  # the noise level and process (noise.py)
         self.G = np.array([dyn.gravity(q) for q in ds.q])
         self._payload_Y = None
 
     def tau_joint(self, s: Segment) -> np.ndarray:
-        """(Nf, n) the measured torque at full rate, parallel-filtered and corrected for the nominal
-        offset and scale: the torque the joints transmit, as load_dependent_friction sees it.
-
-        The measured torque is noisy and the regressor |tau| sgn(qd) takes it in (errors in
-        variables): filtered at the analysis cutoff, what remains is the in-band noise (about
-        sigma sqrt(2 cutoff / fs)), which biases |tau| only where tau crosses zero.
-        """
+        """(Nf, n) the torque the joints transmit at full rate, as load_dependent_friction sees it:
+        the modelled one (default), or the parallel-filtered measured one corrected for the nominal
+        offset and scale (``transmitted="measured"``, the observer's law)."""
         if id(s) not in self._tau_joint:
             self._tau_joint[id(s)] = (self.ds.filtered(s, s.tau_raw) - self.o0) / self.s0
         return self._tau_joint[id(s)]
@@ -93,6 +105,13 @@ class Context:
 
     def model_torque(self, s: Segment, q, qd, qdd) -> np.ndarray:
         """(Nf, n) the nominal model's physical torque (rigid body, friction) of segment s at these states."""
+        return self._torques(s, q, qd, qdd)[0]
+
+    def _torques(self, s: Segment, q, qd, qdd) -> tuple[np.ndarray, np.ndarray | None]:
+        """(the model's physical torque, the same without load-dependent friction or None) at these states.
+
+        The load-dependent friction sees the modelled transmitted torque (the law solved for it) unless
+        ``transmitted="measured"`` (the observer's law, for the parameter file's check)."""
         model = self.model
         dyn = model.dynamics               # RigidBodyModel.inverse_dynamics, row by row (pinocchio's RNEA)
         tau = np.array(list(map(pin.rnea, repeat(dyn.model), repeat(dyn.data), q, qd, qdd)))
@@ -102,9 +121,19 @@ class Context:
             for k in np.flatnonzero(s.t >= model.change_time()):
                 tau[k] = after.inverse_dynamics(q[k], qd[k], qdd[k])
         tau += model.friction_torque(q, qd)
-        if model.has_signal_friction():
-            tau += model.signal_friction_torque(s.t, qd, self.tau_joint(s))
-        return tau
+        if not model.has_signal_friction():
+            return tau, tau
+        if self.transmitted == "measured":
+            return tau + model.signal_friction_torque(s.t, qd, self.tau_joint(s)), None
+        no_load = [[(spec, v) for spec, v in jt if not isinstance(spec, LoadDependentFriction)]
+                   for jt in model.signal_friction]
+        rest = tau + modelled_signal_friction(no_load, s.t, qd, tau, self.band)
+        return tau + modelled_signal_friction(model.signal_friction, s.t, qd, tau, self.band), rest
+
+    def tau_rest(self, s: Segment) -> np.ndarray:
+        """(Nf, n) the modelled transmitted torque without any load-dependent friction (the torque
+        that friction is solved for, :class:`.library_friction.LoadFriction`)."""
+        return self._rest[id(s)]
 
     def _delayed(self, full, delay, lag=None):
         """Rows of the filtered full-rate signals as the torque sensor shows them: lagged by ``lag``
