@@ -161,7 +161,7 @@ def test_concealed_link_inertial_is_named_on_the_right_link(forearm):
     print("\n[link_inertial forearm] " + first["explanation"] + " | held-out RMSE "
           + ", ".join(f"{j} {r['rmse_before'][j]:.3g} -> {r['rmse_after'][j]:.3g}" for j in r["joints"]))
     assert (first["effect"], first["joint"]) == ("link_inertial", "j3"), [f["explanation"] for f in r["findings"]]
-    assert "forearm_link" in first["explanation"] and "link mass/COM" in first["explanation"]
+    assert "link inertial of forearm_link" in first["explanation"] and "mass" in first["explanation"]
     mass = first["parameters"]["mass"]
     assert abs(mass - FOREARM["mass"]) <= 0.2 * FOREARM["mass"], mass
     assert abs(first["derived"]["change_mass"] - 0.15 * 2.846) <= 0.2 * 0.15 * 2.846, first["derived"]

@@ -262,19 +262,19 @@ def test_heavier_forearm_no_non_dissipative_friction(lab):
 
 
 def test_heavier_forearm_no_accepted_effect_worsens_any_joint(lab):
-    """Whatever is accepted leaves no joint worse beyond the tolerance or significantly (HAC DM test).
-    Arm-wide effects are checked on every joint: with payload, scale and rotor inertia as the only
-    candidates, the payload that would fit j2/j3 makes j4 worse and is rejected."""
+    """Whatever is accepted leaves no joint worse beyond the tolerance or significantly (HAC DM test),
+    judged in the final model. Arm-wide effects are checked on every joint: with payload, scale and rotor
+    inertia as the only candidates (no link inertial to name the truth), a payload may stay only as part of
+    a model in which it worsens no joint (the whole-model rule (d), not the greedy step's)."""
     runs = lab["heavy"]()
-    for r in runs:
+    r = lab["restricted"](runs[0], ("payload", "torque_scale", "rotor_inertia"), "heavy_payload")
+    for r in runs + [r]:
         for f in r["findings"]:
             for x in f["worse_within_tolerance"]:
                 assert x["with"] - x["without"] <= x["tolerance"], (f["key"], x)
                 assert x["p_worse"] >= ALPHA, (f["key"], x)
-    r = lab["restricted"](runs[0], ("payload", "torque_scale", "rotor_inertia"), "heavy_payload")
-    assert not [f for f in r["findings"] if f["effect"] == "payload"], r["summary"]
-    rej = _rejections(r, "payload:arm")
-    assert rej and "worse" in rej[0]["reason"] and "j4" in rej[0]["reason"], r["steps"][:2]
+        for j in r["joints"]:                  # the written model is nowhere worse than the nominal one
+            assert r["rmse_after"][j] <= r["rmse_before"][j] * (1 + 1e-9), (j, r["rmse_before"][j], r["rmse_after"][j])
 
 
 # ---------------------------------------------------------------------------

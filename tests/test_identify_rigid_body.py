@@ -55,7 +55,8 @@ def test_rigid_body_identification_finds_the_base_parameters_and_friction(lab, t
         I = li.urdf_link_inertial(lab["urdf"], j).inertia
         pi_true[10 * i:10 * i + 10] = li.dynamic_params(p["mass"], p["com"], I)
     db_true = bp["A"] @ (pi_true - arm.pi0)
-    big = np.flatnonzero(np.abs(db_true) > 0.02)        # the first moments the changes move (kg·m)
+    first_moment = np.array([bp["names"][k].startswith("m·c") for k in bp["independent"]])
+    big = np.flatnonzero(first_moment & (np.abs(db_true) > 0.02))   # the first moments the changes move (kg·m)
     assert len(big) >= 2
     found = {b["expression"]: b for b in s["base_parameter_changes"]["resolved"]}
     for i in big:

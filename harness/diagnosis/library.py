@@ -169,6 +169,10 @@ class Context:
 class Candidate:
     """One named group: effect on a joint (``joint`` index) or on the arm (None)."""
 
+    #: a candidate with many parameters that can imitate simpler physics (the whole arm's inertials): it
+    #: enters only at a step where no other candidate passes the entry rules (Selector.run)
+    last_resort = False
+
     effect: str
     joint: int | None
     ctx: Context

@@ -35,6 +35,10 @@ UNCHANGED = 1e-6
 class ArmInertials(Candidate):
     """link_inertial on every link at once (``joint`` None): 10 log-Cholesky parameters per link."""
 
+    # sixty parameters reproduce much of a torque offset, a rotor inertia or a payload on this data: the
+    # simple physics is tried first, the whole arm takes what is left
+    last_resort = True
+
     def __post_init__(self):
         ctx = self.ctx
         links = [LinkInertial(self.effect, j, ctx) for j in range(ctx.n)]

@@ -77,7 +77,8 @@ RULE = ("stepwise selection over whole models on held-out data. Forward: every r
         "magnitude (the fitted change of a linear effect, a ripple's largest harmonic amplitude, a payload's mass, "
         "a delay, a link's best-resolved base parameter) excludes zero, and (f) it is stable: it lowers the "
         "held-out loss in each of {blocks} contiguous held-out blocks and no other passing, dissipative candidate on "
-        "the same joints that is a different explanation (|r| < {corr:g}) explains more in most blocks. Backward, "
+        "the same joints that is a different explanation (|r| < {corr:g}) explains more in most blocks; the whole arm's rigid-body candidate "
+        "(every link's inertial at once) competes only at a step where no other candidate passes. Backward, "
         "after every forward step: each term is tested again with all the others refitted without it and leaves "
         "unless (a) and (b) (K = terms in the model) still hold and (d) it makes no joint's held-out RMSE worse by "
         "more than {harm:g} x that joint's practical floor of (a) and significantly (one-sided HAC Diebold-Mariano "
@@ -341,15 +342,20 @@ class Selector:
                 self.first = {t.cand.key: t.contrib[self.test_rows] for t in trials}
                 self.first_gain = {t.cand.key: t.gain for t in trials}
             K = max(1, len(trials))
-            ok = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
+            passing = [t for t in trials if t.physical and t.floor_ok and t.p * K < opt.alpha]
             rejected = []
-            for t in sorted(ok, key=lambda t: -t.gain):     # rules (c'), (e), (f), best first
-                why = self.problem(t, ok, pred, w)
-                if why is None:
+            # parsimony: the whole arm's inertials (last_resort) compete only when no other candidate passes
+            for resort in (False, True):
+                ok = [t for t in passing if t.cand.last_resort == resort]
+                for t in sorted(ok, key=lambda t: -t.gain):     # rules (c'), (e), (f), best first
+                    why = self.problem(t, ok, pred, w)
+                    if why is None:
+                        break
+                    rejected.append({"candidate": t.cand.key, "reason": why})
+                skip = {r["candidate"] for r in rejected}
+                ok = [t for t in ok if t.cand.key not in skip]
+                if ok:
                     break
-                rejected.append({"candidate": t.cand.key, "reason": why})
-            skip = {r["candidate"] for r in rejected}
-            ok = [t for t in ok if t.cand.key not in skip]
             log = {"step": step + 1, "tried": K, "rejected": rejected,
                    "best": sorted(({"candidate": t.cand.key, "gain": t.gain, "p": t.p, "p_dm": t.p_dm,
                                     "floor_ok": t.floor_ok, "physical": t.physical} for t in trials),
