@@ -368,17 +368,23 @@ def test_invalid_plant_parameters_fail_at_initialisation(fmus, params, needle):
     inst.close()
 
 
-def test_invalid_tunable_parameter_during_the_run_discards_the_step(fmus):
+def test_invalid_tunable_parameter_during_the_run_is_refused_and_the_value_in_use_stays(fmus):
+    """pythonfmu 0.7 cannot return fmi2Error from fmi2SetReal: the value is refused with an
+    error-level message, the one in use reads back and keeps detecting (issue 23, item 3)."""
     model = fmus["model"]
-    t, q, qd, tau = motion(model, 20)
+    t, q, qd, tau = motion(model, 400)          # a 20 N·m contact on joint 2 from sample 200
     inst = Instance(fmus["observer"])
     inst.init()
     feed(inst, t[:10], q[:10], qd[:10], tau[:10])
     inst.fmu.setReal(inst.vrs("threshold")[:1], [-5.0])
-    with pytest.raises(Exception, match="discard"):
-        feed(inst, t, q, qd, tau, k0=10)
-    assert "parameter threshold" in inst.messages(min_status=3)
+    inst.fmu.setReal(inst.vrs("hold_time"), [-1.0])
+    assert inst.fmu.getReal(inst.vrs("threshold")[:1]) == [model.settings.thresholds[0]]
+    assert inst.fmu.getReal(inst.vrs("hold_time")) == [model.settings.hold_time]
+    msgs = inst.messages(min_status=3)
+    assert "parameter threshold[1] = -5.0 is invalid" in msgs and "parameter hold_time = -1.0 is invalid" in msgs
+    _, col, fault = feed(inst, t, q, qd, tau, k0=10)
     inst.close()
+    assert not fault.any() and col[200 - 10 + 50:].any()
 
 
 def test_build_refuses_missing_files_and_wrong_joint_count(fmus, tmp_path):

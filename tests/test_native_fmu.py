@@ -465,11 +465,11 @@ def test_errors_are_fmi2error_and_the_instance_stays_usable(cobot):
             I.fmu.doStep(0.0, h)
         assert exc.value.status == 3
     assert "step size must be > 0" in I.messages(3)
-    I.fmu.setReal(I.vrs("hold_time"), [-2.0])                           # tunable, invalid
-    with pytest.raises(FMICallException):
-        I.fmu.doStep(0.0, 1e-3)
-    I.fmu.setReal(I.vrs("hold_time"), [0.5])
-    I.fmu.doStep(0.0, 1e-3)                                               # usable again
+    with pytest.raises(FMICallException) as exc:                         # tunable, invalid: refused
+        I.fmu.setReal(I.vrs("hold_time"), [-2.0])
+    assert exc.value.status == 3 and "hold_time = -2 is invalid" in I.messages(3)
+    assert I.fmu.getReal(I.vrs("hold_time")) == [0.5]                      # the value in use
+    I.fmu.doStep(0.0, 1e-3)                                               # usable
     for name in ("filter_tau", "K"):
         with pytest.raises(FMICallException) as exc:
             I.fmu.setReal(I.vrs(name), [0.0] * len(I.vrs(name)))

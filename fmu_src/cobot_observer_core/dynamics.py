@@ -84,7 +84,31 @@ def build_pinocchio_model(urdf_path: str | Path) -> pin.Model:
                              "only revolute joints (with limits) are supported")
     if model.nv == 0:
         raise ModelError(f"URDF {path}: no movable joints")
+    problem = serial_chain_problem(model)
+    if problem:
+        raise ModelError(f"URDF {path}: {problem}")
     return model
+
+
+def serial_chain_problem(model: pin.Model) -> str | None:
+    """Why the moving joints are not one serial chain from the base (None: they are).
+
+    The observer's model assumes a chain: the payload sits on the last link, contact isolation
+    takes the most distal joint in contact, and the force estimate's point is the next joint's
+    origin. On a tree (a side branch such as revolute gripper fingers) each of these would pick
+    a link of another branch, so such a URDF is refused rather than silently misread.
+    """
+    children: dict[int, list[int]] = {}
+    for j in range(1, model.njoints):
+        children.setdefault(int(model.parents[j]), []).append(j)
+    for parent, kids in sorted(children.items()):
+        if len(kids) > 1:
+            where = "the base" if parent == 0 else f"the link of joint '{model.names[parent]}'"
+            names = " and ".join(f"'{model.names[k]}'" for k in kids)
+            return (f"not a serial chain: {where} carries the moving joints {names} (a side branch, e.g. "
+                    "gripper fingers); the observer needs one chain of revolute joints from the base to "
+                    "the tool: make the side branch's joints fixed")
+    return None
 
 
 class RigidBodyModel:

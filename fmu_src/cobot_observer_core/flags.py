@@ -19,7 +19,17 @@ Rules (the safety function; README "Detection at rest" states the resulting blin
     (a joint pushed while resting starts its rest anew).
 * **Latching.** A collision flag, once raised, stays raised while |r| is above the
   *un-widened* contact threshold, and drops only after ``hold_time`` seconds below it, or
-  on an acknowledge. A contact that stalls its joint therefore stays flagged.
+  on an acknowledge. A contact that stalls its joint therefore stays flagged. A flag latched
+  when the observer restarts (time went backwards) stays raised until it is acknowledged
+  (:meth:`FlagState.restart`): the restarted residual cannot tell whether the contact ended.
+* **Contact episodes** (not latching, not a safety flag): an episode rises with the collision
+  flag (|r| above the widened threshold) and ends once |r| has stayed at or below its release
+  level for ``release_time``. The release level is the contact threshold (+ widening) while the
+  joint moves, and the (widened) threshold itself while it *holds a pose*: with a command,
+  commanded to rest and not stalled; without one, resting (|qd_filtered| below
+  standstill_velocity). At rest friction may hold any residual up to its static level after a
+  touch has ended (the arm does not spring back past stiction), often above the contact level,
+  so there the latch would never fall; each touch of a held pose is its own episode instead.
 * **Faults** (bad inputs, time that does not advance) assert every collision flag; that is
   the caller's part (observer.py, observer_fmu.py).
 """
@@ -62,6 +72,7 @@ class FlagSettings:
     dwell: float                        # [s] time at rest before widening (no command)
     hold_time: float                    # [s] a raised flag drops this long after |r| < contact level
     command_tolerance: float = 5e-3     # [rad] |q - q_d| above it: pinned away from the command
+    release_time: float = 0.05          # [s] a contact episode ends this long after |r| <= its release level
 
     @property
     def widens(self) -> bool:
@@ -96,28 +107,40 @@ class FlagState:
         self.stalled = np.zeros(n, dtype=bool)
         self.last_above = np.full(n, -np.inf)
         self.widen = np.zeros(n)
+        self.episode = np.zeros(n, dtype=bool)
+        self.episode_above = np.full(n, -np.inf)
 
-    def rest_ok(self, s: FlagSettings, t: float, qf, qdf, q, command) -> np.ndarray:
-        """Where the widening may apply at this sample (updates the rest state)."""
+    def restart(self) -> None:
+        """A fresh rest and episode state after the observer restarted; a latched flag survives
+        until it is acknowledged (``last_above`` = +inf: held whatever the residual does)."""
+        held = self.held.copy()
+        self.reset()
+        self.held = held
+        self.last_above = np.where(held, np.inf, -np.inf)
+
+    def rest_ok(self, s: FlagSettings, t: float, qf, qdf, q, command) -> tuple[np.ndarray, np.ndarray]:
+        """(where the widening may apply, where the joint holds a pose) at this sample; updates the
+        rest state. Holding a pose (the episodes' release at rest): commanded to rest and not
+        stalled with a command, resting without one."""
         still = np.abs(qdf) < s.standstill_velocity
         if command is not None:
             q_d, qd_d = command
             with np.errstate(invalid="ignore"):
                 moving_cmd = ~(np.abs(qd_d) < s.standstill_velocity)       # NaN counts as moving
             self.stalled = (self.stalled | (still & moving_cmd)) & still
-            return still & ~self.stalled & command_rest(q, qd_d, q_d, s.standstill_velocity,
-                                                        s.command_tolerance)
+            hold = still & ~self.stalled & ~moving_cmd
+            return hold & command_rest(q, qd_d, q_d, s.standstill_velocity, s.command_tolerance), hold
         new = still & (~self.resting | (np.abs(qf - self.anchor) > s.position_tolerance))
         self.anchor = np.where(new, qf, self.anchor)
         self.rest_since = np.where(new, t, self.rest_since)
         self.resting = still
-        return still & (t - self.rest_since >= s.dwell - TIME_EPS)
+        return still & (t - self.rest_since >= s.dwell - TIME_EPS), still
 
     def update(self, s: FlagSettings, t: float, r, qf, qdf, q, command=None, acknowledge: bool = False):
-        """(collision, contact) for the residual r of the sample at time t."""
+        """(collision, contact, episode) for the residual r of the sample at time t."""
         a = np.abs(r)
+        ok, hold = self.rest_ok(s, t, qf, qdf, q, command)
         if s.widens:
-            ok = self.rest_ok(s, t, qf, qdf, q, command)
             w = standstill_weight(qdf, s.standstill_velocity)
             w *= s.margin
             self.widen = np.where(ok, w, 0.0)
@@ -126,22 +149,33 @@ class FlagState:
         raw = a > s.thresholds + self.widen
         contact = a > s.contact_thresholds + self.widen
         above = raw | (a > s.contact_thresholds)
-        self.last_above = np.where(above, t, self.last_above)
+        # +inf (latched across a restart) stays until an acknowledge
+        self.last_above = np.where(above & (self.last_above != np.inf), t, self.last_above)
         if acknowledge:
             self.held = raw
+            self.last_above = np.where(above, t, -np.inf)
         else:
             self.held = raw | (self.held & (above | (t - self.last_above < s.hold_time - TIME_EPS)))
-        return self.held.copy(), contact
+        level = np.where(hold, s.thresholds, s.contact_thresholds) + self.widen
+        ep_above = raw | (a > level)
+        self.episode_above = np.where(ep_above, t, self.episode_above)
+        self.episode = raw | (self.episode & (ep_above | (t - self.episode_above < s.release_time - TIME_EPS)))
+        return self.held.copy(), contact, self.episode.copy()
+
+    STATE = ("resting", "anchor", "rest_since", "held", "last_above", "widen", "stalled", "episode",
+             "episode_above")
+    BOOL = ("resting", "held", "stalled", "episode")
 
     def get_state(self) -> dict:
-        return {k: getattr(self, k).tolist() for k in
-                ("resting", "anchor", "rest_since", "held", "last_above", "widen", "stalled")}
+        return {k: getattr(self, k).tolist() for k in self.STATE}
 
     def set_state(self, d: dict) -> None:
-        for k in ("resting", "held", "stalled"):
-            setattr(self, k, np.array(d[k], dtype=bool))
-        for k in ("anchor", "rest_since", "last_above", "widen"):
-            setattr(self, k, np.array(d[k], dtype=float))
+        for k in self.STATE:
+            if k in d:
+                v = np.array(d[k], dtype=bool if k in self.BOOL else float)
+                if v.shape != (self.n,):
+                    raise ValueError(f"flag state {k} has shape {v.shape}, expected ({self.n},)")
+                setattr(self, k, v)
 
 
 def _ffill_index(mask: np.ndarray) -> np.ndarray:
@@ -163,8 +197,8 @@ def _first_beyond(x: np.ndarray, a: int, e: int, tol: float) -> int:
     return e
 
 
-def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
-    """:meth:`FlagState.rest_ok` over a recording (N, n)."""
+def rest_state_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`FlagState.rest_ok` over a recording (N, n): (widening may apply, holds a pose)."""
     still = np.abs(qdf) < s.standstill_velocity
     if command is not None:
         q_d, qd_d = command
@@ -172,7 +206,8 @@ def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
             moving_cmd = ~(np.abs(qd_d) < s.standstill_velocity)
         # stalled: set where commanded to move while still, reset where the joint moves
         stalled = _ffill_index(still & moving_cmd) > _ffill_index(~still)
-        return still & ~stalled & command_rest(q, qd_d, q_d, s.standstill_velocity, s.command_tolerance)
+        hold = still & ~stalled & ~moving_cmd
+        return hold & command_rest(q, qd_d, q_d, s.standstill_velocity, s.command_tolerance), hold
     N, n = qf.shape
     since = np.full((N, n), np.inf)
     tol = s.position_tolerance
@@ -187,32 +222,47 @@ def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
                 b = _first_beyond(x, a, e, tol)
                 since[a:b, j] = t[a]
                 a = b
-    return still & (t[:, None] - since >= s.dwell - TIME_EPS)
+    return still & (t[:, None] - since >= s.dwell - TIME_EPS), still
 
 
-def latch_offline(s: FlagSettings, t, a, raw) -> np.ndarray:
-    """:meth:`FlagState.update`'s latch over a recording: a raised flag holds while |r| is
-    above the contact threshold and for hold_time after."""
-    above = raw | (a > s.contact_thresholds)
+def rest_ok_offline(s: FlagSettings, t, qf, qdf, q, command=None) -> np.ndarray:
+    """:meth:`FlagState.rest_ok`'s widening mask over a recording (N, n)."""
+    return rest_state_offline(s, t, qf, qdf, q, command)[0]
+
+
+def _latch(t, raw, above, hold: float) -> np.ndarray:
+    """Raised by ``raw``, held while ``above`` and for ``hold`` s after (FlagState.update's rule)."""
     li = _ffill_index(above)
     last_above = np.where(li >= 0, t[np.maximum(li, 0)], -np.inf)
-    cont = above | (t[:, None] - last_above < s.hold_time - TIME_EPS)
+    cont = above | (t[:, None] - last_above < hold - TIME_EPS)
     prev = np.concatenate([np.zeros((1, cont.shape[1]), bool), cont[:-1]])
     run_start = _ffill_index(cont & ~prev)
     return cont & (_ffill_index(raw) >= run_start) & (run_start >= 0)
 
 
-def offline_flags(s: FlagSettings, t, r, qf, qdf, q, command=None):
-    """(collision, contact, widening, rest weight) over a recording; the flags equal
+def latch_offline(s: FlagSettings, t, a, raw) -> np.ndarray:
+    """:meth:`FlagState.update`'s latch over a recording: a raised flag holds while |r| is
+    above the contact threshold and for hold_time after."""
+    return _latch(t, raw, raw | (a > s.contact_thresholds), s.hold_time)
+
+
+def offline_flags(s: FlagSettings, t, r, qf, qdf, q, command=None, latched=None):
+    """(collision, contact, widening, rest weight, episode) over a recording; the flags equal
     FlagState.update per sample. The rest weight (N, n) is standstill_weight where the joint is
-    at rest by the rules above, else 0: the widening is margin * rest weight."""
+    at rest by the rules above, else 0: the widening is margin * rest weight. ``latched`` (n,):
+    flags latched when this stretch started after a restart (held throughout: no acknowledge)."""
     a = np.abs(r)
     if s.standstill_velocity > 0:
-        w = standstill_weight(qdf, s.standstill_velocity)
-        w = np.where(rest_ok_offline(s, t, qf, qdf, q, command), w, 0.0)
+        ok, hold = rest_state_offline(s, t, qf, qdf, q, command)
+        w = np.where(ok, standstill_weight(qdf, s.standstill_velocity), 0.0)
     else:
-        w = np.zeros_like(a)
+        w, hold = np.zeros_like(a), np.zeros(a.shape, bool)
     widen = w * s.margin if s.widens else np.zeros_like(a)
     raw = a > s.thresholds + widen
     contact = a > s.contact_thresholds + widen
-    return latch_offline(s, t, a, raw), contact, widen, w
+    collision = latch_offline(s, t, a, raw)
+    if latched is not None:
+        collision |= np.asarray(latched, bool)
+    level = np.where(hold, s.thresholds, s.contact_thresholds) + widen
+    episode = _latch(t, raw, raw | (a > level), s.release_time)
+    return collision, contact, widen, w, episode

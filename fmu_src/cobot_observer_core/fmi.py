@@ -8,6 +8,8 @@ arrays indexed by value reference, so a bulk get/set is one fancy-index, and
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
@@ -180,6 +182,26 @@ def patch_model_description(root: ET.Element, table: VariableTable,
     return root
 
 
+def state_to_bytes(state) -> bytes:
+    """A serialized FMU state: its JSON and a SHA-256 checksum of it."""
+    body = json.dumps(state, sort_keys=True)
+    return json.dumps({"state": body, "sha256": hashlib.sha256(body.encode()).hexdigest()}).encode()
+
+
+def state_from_bytes(data) -> dict:
+    """The state of :func:`state_to_bytes`'s bytes, or ``{"invalid": why}`` for bytes that are not
+    one (corrupted, foreign): the slave's set_state refuses it (an exception here is fmi2Fatal)."""
+    try:
+        outer = json.loads(bytes(data).decode("utf-8"))
+        body = outer["state"]
+        if hashlib.sha256(body.encode()).hexdigest() != outer["sha256"]:
+            return {"invalid": "checksum mismatch (corrupted bytes)"}
+        state = json.loads(body)
+    except Exception as exc:               # anything else: not bytes of a state of this kind
+        return {"invalid": f"not a serialized state of this FMU ({type(exc).__name__})"}
+    return state if isinstance(state, dict) else {"invalid": "not a serialized state of this FMU"}
+
+
 def delegate_to_impl(cls):
     """Give a pythonfmu slave class the FMI callbacks of its ``self.impl`` object.
 
@@ -249,12 +271,22 @@ def delegate_to_impl(cls):
     def _set_fmu_state(self, state):
         self.impl.set_state(state)
 
+    def terminate(self):
+        hook = getattr(self.impl, "terminate", None)
+        if hook is not None:
+            hook()
+
+    # pythonfmu calls these two on the class (static methods): serialized states carry a checksum
+    cls._fmu_state_to_bytes = staticmethod(state_to_bytes)
+    cls._fmu_state_from_bytes = staticmethod(state_from_bytes)
+
     base_to_xml = cls.to_xml
 
     def to_xml(self, model_options=dict()):
         return self.impl.to_xml(base_to_xml(self, model_options))
 
     for f in (exit_initialization_mode, do_step, get_real, set_real, get_boolean, set_boolean,
-              get_integer, set_integer, get_string, set_string, _get_fmu_state, _set_fmu_state, to_xml):
+              get_integer, set_integer, get_string, set_string, _get_fmu_state, _set_fmu_state, terminate,
+              to_xml):
         setattr(cls, f.__name__, f)
     return cls

@@ -26,7 +26,7 @@ from .observer import MomentumObserver
 
 SOURCE = Path(__file__).with_name("observer_kernel.c")
 LIBRARY_NAME = "observer_kernel.so"
-ABI = 4
+ABI = 5
 #: flags the library must be compiled with: no FMA contraction or fast-math, numpy's roundings
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math"]
 
@@ -38,7 +38,7 @@ def platform_tag() -> str:
 
 def library_path(resources: str | Path) -> Path:
     return Path(resources) / "kernel" / platform_tag() / LIBRARY_NAME
-OK, FAULT, SKIP, TIME_FAULT, RESTART = 0, 1, 2, 3, 4
+OK, FAULT, SKIP, TIME_FAULT, RESTART, STALE = 0, 1, 2, 3, 4, 5
 
 _d, _i32, _i64, _p = ctypes.c_double, ctypes.c_int32, ctypes.c_int64, ctypes.c_void_p
 
@@ -66,6 +66,9 @@ class _Cobs(ctypes.Structure):
         # ABI 4: the Kalman observer's settings and state (observer_kalman.py), its switch
         + [(k, _p) for k in ("k_tau", "k_p", "k_d", "p_hat", "P_pp", "P_pd", "P_dd")]
         + [("kalman", _i32)]
+        # ABI 5: the stale-input watchdog and contact episodes
+        + [(k, _d) for k in ("stale_time", "release_time", "changed_at")]
+        + [(k, _p) for k in ("episode", "episode_above", "out_episode", "out_episode_any")]
     )
 
 
@@ -108,7 +111,8 @@ class KernelIO:
     """Where the kernel reads its inputs and writes its outputs (FMU variable arrays, or its own)."""
 
     def __init__(self, n: int, inputs=None, r=None, tau_f=None, F=None, collision=None,
-                 collision_any=None, contact=None, contact_any=None, fault=None, link=None, command=None):
+                 collision_any=None, contact=None, contact_any=None, fault=None, link=None, command=None,
+                 episode=None, episode_any=None):
         def arr(x, size, dtype):
             a = np.zeros(size, dtype=dtype) if x is None else x
             if a.dtype != dtype or a.shape != (size,) or not a.flags.c_contiguous:
@@ -120,6 +124,7 @@ class KernelIO:
         self.collision, self.contact = arr(collision, n, np.bool_), arr(contact, n, np.bool_)
         self.collision_any, self.contact_any = arr(collision_any, 1, np.bool_), arr(contact_any, 1, np.bool_)
         self.fault, self.link = arr(fault, 1, np.bool_), arr(link, 1, np.int64)
+        self.episode, self.episode_any = arr(episode, n, np.bool_), arr(episode_any, 1, np.bool_)
 
 
 class CompiledStep:
@@ -165,7 +170,7 @@ class CompiledStep:
         for f, a in (("inp", io.inputs), ("cmd", io.command), ("out_r", io.r), ("out_tau_f", io.tau_f), ("out_F", io.F),
                      ("out_col", io.collision), ("out_col_any", io.collision_any),
                      ("out_con", io.contact), ("out_con_any", io.contact_any), ("out_fault", io.fault),
-                     ("out_link", io.link)):
+                     ("out_link", io.link), ("out_episode", io.episode), ("out_episode_any", io.episode_any)):
             bind(f, a)
         d = observer.dynamics.data                     # the observer's own pinocchio data
         self._pm, self._pd = observer.dynamics.model, d
@@ -181,11 +186,11 @@ class CompiledStep:
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered",
                   "e", "g", "A", "B", "k_tau", "k_p", "k_d", "p_hat", "P_pp", "P_pd", "P_dd"):
             bind(f, np.zeros(n))
-        for f in ("collision", "contact", "resting", "held", "stalled"):
+        for f in ("collision", "contact", "resting", "held", "stalled", "episode"):
             bind(f, np.zeros(n, dtype=bool))
         bind("force", np.zeros(3))
         bind("in_prev", np.zeros(3 * n))
-        for f in ("anchor", "rest_since", "last_above", "widen_now"):
+        for f in ("anchor", "rest_since", "last_above", "widen_now", "episode_above"):
             bind(f, np.zeros(n))
         self.r = self._arrays["r"]
         self._addr = ctypes.addressof(s)
@@ -209,6 +214,7 @@ class CompiledStep:
         s.widen = int(o._widen)
         s.position_tolerance, s.dwell, s.hold_time = o.position_tolerance, o.dwell, o.hold_time
         s.command_tolerance = o.command_tolerance
+        s.stale_time, s.release_time = o.stale_time, o.release_time
         s.filter_tau = o.filter.tau
         s.kalman = int(o.type == "kalman")
         a["k_tau"][:], a["k_p"][:] = o.kalman_torque_noise, o.kalman_momentum_noise
@@ -216,13 +222,15 @@ class CompiledStep:
 
     def step(self, t: float, command: bool = False, acknowledge: bool = False) -> int:
         """Process the sample in ``io.inputs`` taken at ``t`` (``command``: read q_d, qd_d from
-        ``io.command``): OK, FAULT (absurd input), SKIP (a repeat of the last sample) or
-        TIME_FAULT (time not advancing); nothing changes on the last three."""
+        ``io.command``): OK, FAULT (absurd input), SKIP (a repeat of the last sample),
+        TIME_FAULT (time not finite or not advancing) or STALE (inputs unchanged for the
+        observer's stale_time); nothing changes on the last four."""
         s = self._s
         s.has_command, s.acknowledge = command, acknowledge
         status = self._pre(self._addr, t)
         if status == RESTART:                  # time went backwards before: start afresh here
-            self.observer.reset()
+            self.to_observer()                 # (latched flags stay until acknowledged)
+            self.observer.reset(keep_origin=True, keep_latch=True)
             self.from_observer()
             status = self._pre(self._addr, t)
         if status:
@@ -243,6 +251,11 @@ class CompiledStep:
         """Time of the last processed sample (None before the first)."""
         return self._s.t_prev if self._s.has_prev else None
 
+    @property
+    def changed_at(self) -> float:
+        """Time of the first sample of the current run of unchanged inputs (the stale watchdog)."""
+        return self._s.changed_at
+
     def write_outputs(self) -> None:
         """The current state's outputs into ``io`` (after a fault, or a repeated sample)."""
         self._outputs(self._addr)
@@ -256,11 +269,14 @@ class CompiledStep:
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered", "force"):
             setattr(obs, f, a[f].copy())
         obs.collision, obs.contact = a["collision"].copy(), a["contact"].copy()
+        obs.episode = a["episode"].copy()
         obs.contact_link = int(s.contact_link)
         fs = obs.flag_state
         fs.resting, fs.held, fs.stalled = a["resting"].copy(), a["held"].copy(), a["stalled"].copy()
         fs.anchor, fs.rest_since = a["anchor"].copy(), a["rest_since"].copy()
         fs.last_above, fs.widen = a["last_above"].copy(), a["widen_now"].copy()
+        fs.episode, fs.episode_above = a["episode"].copy(), a["episode_above"].copy()
+        obs._changed_at = s.changed_at if s.has_prev else None
         for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
             setattr(obs.kalman, f, a[f].copy())
         obs._last_inputs = a["in_prev"].copy() if s.has_prev else None
@@ -282,11 +298,14 @@ class CompiledStep:
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered", "force"):
             a[f][:] = getattr(obs, f)
         a["collision"][:], a["contact"][:] = obs.collision, obs.contact
+        a["episode"][:] = obs.episode
         s.contact_link = int(obs.contact_link)
         fs = obs.flag_state
         a["resting"][:], a["held"][:], a["stalled"][:] = fs.resting, fs.held, fs.stalled
         a["anchor"][:], a["rest_since"][:] = fs.anchor, fs.rest_since
         a["last_above"][:], a["widen_now"][:] = fs.last_above, fs.widen
+        a["episode_above"][:] = fs.episode_above
+        s.changed_at = obs._changed_at if obs._changed_at is not None else 0.0
         for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
             a[f][:] = getattr(obs.kalman, f)
         a["in_prev"][:] = obs._last_inputs if obs._last_inputs is not None else 0.0

@@ -132,6 +132,8 @@ class ObserverSettings:
     standstill_command_tolerance: float = 5e-3
     standstill_dwell: float = 0.5
     hold_time: float = 0.5
+    contact_release_time: float = 0.05
+    stale_input_time: float = 1.0
     tcp_frame: str | None = None
     force_estimate: bool = True
     type: str = "momentum"            # params.OBSERVER_TYPES
@@ -308,6 +310,8 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         standstill_position_tolerance=float(obs["standstill_position_tolerance"]),
         standstill_command_tolerance=float(obs["standstill_command_tolerance"]),
         standstill_dwell=float(obs["standstill_dwell"]), hold_time=float(obs["hold_time"]),
+        contact_release_time=float(obs["contact_release_time"]),
+        stale_input_time=float(obs["stale_input_time"]),
         tcp_frame=obs["tcp_frame"], force_estimate=bool(obs["force_estimate"]), type=str(obs["type"]),
         **{k: np.array(per_joint(obs[k], names, k)) for k in KALMAN_KEYS})
     lim = [urdf_joints.get(nm) for nm in names]
@@ -315,8 +319,10 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         urdf_path=urdf_path, params=params, dynamics=dyn, joint_names=names,
         friction_terms=friction, rotor_inertia=rotor, payload=payload,
         torque_offset=offset, torque_scale=scale, time_delay=delay,
-        velocity_limit=np.array([u.velocity if u else np.inf for u in lim]),
-        effort_limit=np.array([u.effort if u else np.inf for u in lim]),
+        # a limit of 0 (some exporters write effort="0" velocity="0") or below states nothing:
+        # read as no limit, else every sample would be "absurd"
+        velocity_limit=np.array([u.velocity if u and u.velocity > 0 else np.inf for u in lim]),
+        effort_limit=np.array([u.effort if u and u.effort > 0 else np.inf for u in lim]),
         position_limits=np.array([[u.lower, u.upper] if u else [-np.inf, np.inf] for u in lim]),
         settings=settings, sources=sources, plant_only_friction=plant_only,
         signal_friction=parts.signal_friction, link_inertials=parts.link_inertials)

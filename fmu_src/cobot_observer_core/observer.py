@@ -38,9 +38,12 @@ Flags (flags.py): |r_i| above threshold_i, widened at rest by the static frictio
 the model can explain (only for a joint really at rest: commanded there, or resting
 for ``standstill_dwell`` without being pushed), latched while |r_i| stays above the
 un-widened contact threshold and for ``hold_time`` after; every collision flag and
-``fault`` are asserted for a sample whose time does not advance (a repeat of the last
-sample with the same inputs is only skipped). After time went backwards the observer
-restarts at the next sample that is later than the faulty one.
+``fault`` are asserted for a sample whose time does not advance or is not finite (a repeat
+of the last sample with the same inputs is only skipped), and for stale inputs: q, qd, tau
+bit-identical for ``stale_input_time`` s or longer while time advances (a frozen sensor or
+master). After time went backwards the observer restarts at the next sample that is later
+than the faulty one; flags latched then stay raised until acknowledged. Contact episodes
+(flags.py) are the non-latching companion of the collision flags.
 """
 from __future__ import annotations
 
@@ -53,7 +56,7 @@ import numpy as np
 from scipy.signal import lfilter  # noqa: F401  (and the offline path, offline.py, uses it)
 
 from .contact import ForceEstimator, contact_link_index
-from .flags import FlagSettings, FlagState, standstill_weight
+from .flags import TIME_EPS, FlagSettings, FlagState, standstill_weight
 from .filters import DelayLine, LowPass, foh_coefficients, same_step
 from .model import ArmModel
 from .observer_kalman import KalmanState, kalman_step
@@ -73,9 +76,20 @@ class ObserverResult:
     threshold: np.ndarray          # effective collision threshold per sample (N, n)
     contact_link: np.ndarray       # (N,) 1-based most distal joint in contact, 0 = none
     force: np.ndarray | None       # (N, 3) F_hat [N] (NaN where undefined), None if disabled
-    fault: np.ndarray | None = None   # (N,) bool: sample rejected (time not advancing)
+    fault: np.ndarray | None = None   # (N,) bool: sample rejected (time not advancing, stale inputs)
     widening: np.ndarray | None = None  # (N, n) standstill widening applied [N*m]
     rest_weight: np.ndarray | None = None  # (N, n) widening weight 0..1 where at rest (flags.py)
+    episode: np.ndarray | None = None      # (N, n) bool: contact episodes (not latching, flags.py)
+
+    @property
+    def episode_any(self) -> np.ndarray | None:
+        return None if self.episode is None else self.episode.any(axis=1)
+
+
+def stale_reason(t: float, changed_at: float, stale_time: float) -> str:
+    """The fault message for stale inputs (the numpy and the compiled step share it)."""
+    return (f"stale inputs: q, qd, tau unchanged since t={changed_at:.6g} s ({t - changed_at:.3g} s >= "
+            f"stale_input_time {stale_time:g} s; a frozen sensor or master?)")
 
 
 class MomentumObserver:
@@ -107,6 +121,8 @@ class MomentumObserver:
         self.command_tolerance = s.standstill_command_tolerance
         self.dwell = s.standstill_dwell
         self.hold_time = s.hold_time
+        self.release_time = s.contact_release_time
+        self.stale_time = s.stale_input_time
         self.static_level = model.static_friction_level()
         self.standstill_margin = s.standstill_margin
         self.force_estimator = (ForceEstimator(self.dynamics, s.tcp_frame) if s.force_estimate else None)
@@ -124,9 +140,10 @@ class MomentumObserver:
     def set_filter_tau(self, tau: float) -> None:
         self.filter = LowPass(tau, 3 * self.n)
 
-    def reset(self, keep_origin: bool = False) -> None:
+    def reset(self, keep_origin: bool = False, keep_latch: bool = False) -> None:
         """Fresh state; ``keep_origin``: the restart after a backwards time jump, still the same
-        recording (friction_drift's time keeps counting from its first sample)."""
+        recording (friction_drift's time keeps counting from its first sample); ``keep_latch``:
+        latched flags stay raised until acknowledged (FlagState.restart)."""
         n = self.n
         if not keep_origin:
             self.t_origin = None
@@ -140,16 +157,21 @@ class MomentumObserver:
         self.kalman = KalmanState(n)
         self.r = np.zeros(n)
         self.tau_f = np.zeros(n)
-        self.collision = np.zeros(n, dtype=bool)
         self.contact = np.zeros(n, dtype=bool)
+        self.episode = np.zeros(n, dtype=bool)
         self.qd_filtered = np.zeros(n)
         self.q_filtered = np.zeros(n)
         self.contact_link = 0
         self.force = np.zeros(3)
         self.fault = False
         self.fault_reason = ""
-        self.flag_state.reset()
+        if keep_latch:
+            self.flag_state.restart()
+        else:
+            self.flag_state.reset()
+        self.collision = self.flag_state.held.copy()
         self._last_inputs: np.ndarray | None = None
+        self._changed_at: float | None = None       # first sample of the current identical inputs
         self._restart_after: float | None = None
         self._h = None
         self._e = self._g = None
@@ -171,22 +193,26 @@ class MomentumObserver:
 
     def flag_settings(self) -> FlagSettings:
         return FlagSettings(self.thresholds, self.contact_thresholds, self._margin, self.standstill_velocity,
-                            self.position_tolerance, self.dwell, self.hold_time, self.command_tolerance)
+                            self.position_tolerance, self.dwell, self.hold_time, self.command_tolerance,
+                            self.release_time)
 
     # -- time checks (the FMU's numpy path and the compiled path share them) -------------
     def time_check(self, t: float, inputs: np.ndarray) -> str:
         """"" to process the sample of time t, "skip" for a repeat of the last sample with the
-        same inputs, else the fault's reason (time not advancing). After a backwards jump the
-        observer restarts at the next sample that is later than the faulty one."""
+        same inputs, else the fault's reason (time not finite or not advancing, stale inputs).
+        After a backwards jump the observer restarts at the next sample that is later than the
+        faulty one (latched flags stay raised until acknowledged)."""
+        if not np.isfinite(t):
+            return f"time {t} is not finite (sample dropped)"
         if self._restart_after is not None:
             if t > self._restart_after:
-                self.reset(keep_origin=True)
+                self.reset(keep_origin=True, keep_latch=True)
                 return ""
             why = f"time {t} s is not after the previous sample's {self._restart_after} s"
             self._restart_after = t
             return why
         if self.t_prev is None or t > self.t_prev:
-            return ""
+            return self.stale_check(t, inputs)
         if t == self.t_prev and self._last_inputs is not None and np.array_equal(inputs, self._last_inputs):
             return "skip"
         if t < self.t_prev:
@@ -194,6 +220,14 @@ class MomentumObserver:
             return (f"time went backwards: {t} s after {self.t_prev} s (the observer restarts at "
                     f"the next later sample)")
         return f"repeated time {t} s with different inputs (sample dropped)"
+
+    def stale_check(self, t: float, inputs: np.ndarray) -> str:
+        """"" unless the inputs have been bit-identical since ``stale_input_time`` s or longer
+        (0 = no check): a frozen sensor or master, whose samples cannot show a contact."""
+        if (self.stale_time > 0 and self._changed_at is not None and t - self._changed_at >= self.stale_time - TIME_EPS
+                and np.array_equal(inputs, self._last_inputs)):
+            return stale_reason(t, self._changed_at, self.stale_time)
+        return ""
 
     def fail_safe(self, reason: str) -> None:
         """Assert fault and every collision flag; the observer's state is held."""
@@ -219,6 +253,8 @@ class MomentumObserver:
             self.fail_safe(why)
             return self.r
         self.fault, self.fault_reason = False, ""
+        if self._last_inputs is None or not np.array_equal(inputs, self._last_inputs):
+            self._changed_at = t
         self._last_inputs = inputs
         q_raw = q
         tau_c = self._correct_torque(tau) if self._measurement else tau
@@ -293,12 +329,13 @@ class MomentumObserver:
 
     def _flags(self, t, qdf, q, command=None, acknowledge=False) -> None:
         self.qd_filtered = qdf.copy()
-        self.collision, self.contact = self.flag_state.update(
+        self.collision, self.contact, self.episode = self.flag_state.update(
             self.flag_settings(), t, self.r, self.q_filtered, qdf, q, command, acknowledge)
         self.contact_link = contact_link_index(self.contact)
 
     # -- state for FMU get/set state ------------------------------------------------
     def get_state(self) -> dict:
+        """Everything the observer holds, settings in use included (JSON-serialisable)."""
         return {"t_prev": self.t_prev, "p_prev": self.p_prev.tolist(),
                 "beta_prev": self.beta_prev.tolist(), "r_prime": self.r_prime.tolist(),
                 "tau_f": self.tau_f.tolist(), "filter": self.filter.get_state(),
@@ -307,11 +344,15 @@ class MomentumObserver:
                 "thresholds": self.thresholds.tolist(),
                 "contact_thresholds": self.contact_thresholds.tolist(),
                 "standstill_margin": self.standstill_margin.tolist(),
+                "timing": [self.position_tolerance, self.command_tolerance, self.dwell, self.hold_time,
+                           self.release_time, self.stale_time],
                 "qd_filtered": self.qd_filtered.tolist(), "q_filtered": self.q_filtered.tolist(),
                 "force": self.force.tolist(), "collision": self.collision.tolist(),
-                "contact": self.contact.tolist(), "flags": self.flag_state.get_state(),
+                "contact": self.contact.tolist(), "episode": self.episode.tolist(),
+                "flags": self.flag_state.get_state(),
                 "fault": self.fault, "fault_reason": self.fault_reason,
                 "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
+                "changed_at": self._changed_at,
                 "restart_after": self._restart_after, "t_origin": self.t_origin,
                 "compensate": self.compensate, "filter_tau": self.filter.tau, "h": self._h,
                 "type": self.type, "kalman": self.kalman.get_state(),
@@ -319,9 +360,41 @@ class MomentumObserver:
                                     self.kalman_disturbance_intensity.tolist()]}
 
     def set_state(self, s: dict) -> None:
-        self.K_r = np.array(s["K_r"]); self.K = np.array(s["K"])
-        self.thresholds = np.array(s["thresholds"])
-        self.contact_thresholds = np.array(s["contact_thresholds"])
+        """Restore :meth:`get_state`; ValueError (nothing changed) for a state of another arm."""
+        n = self.n
+
+        def vec(key, size=n, src=s):
+            v = np.array(src[key], dtype=float)
+            if v.shape != (size,):
+                raise ValueError(f"observer state {key} has shape {v.shape}, expected ({size},)")
+            return v
+        checked = {k: vec(k) for k in ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin",
+                                       "p_prev", "beta_prev", "r_prime", "tau_f", "q_filtered", "qd_filtered")}
+        checked["force"] = vec("force", 3)
+        for k in ("y", "u_prev"):
+            vec(k, 3 * n, s["filter"])
+        if s["last_inputs"] is not None:
+            vec("last_inputs", 3 * n)
+        if s["type"] not in ("momentum", "kalman"):
+            raise ValueError(f"observer state: unknown observer type {s['type']!r}")
+        for k in ("collision", "contact", "episode"):
+            if np.shape(s[k]) != (n,):
+                raise ValueError(f"observer state {k} has shape {np.shape(s[k])}, expected ({n},)")
+        flags = FlagState(n)
+        flags.set_state(s["flags"])
+        kalman = KalmanState(n)
+        kalman.set_state(s["kalman"])
+        for k in ("p_hat", "P_pp", "P_pd", "P_dd"):
+            if getattr(kalman, k).shape != (n,):
+                raise ValueError(f"observer state kalman.{k} does not have {n} values")
+        ksettings = [np.array(v, dtype=float) for v in s["kalman_settings"]]
+        if len(ksettings) != 3 or any(v.shape != (n,) for v in ksettings):
+            raise ValueError("observer state: Kalman settings of another joint count")
+        # validated: take it over
+        self.K_r, self.K = checked["K_r"], checked["K"]
+        self.thresholds, self.contact_thresholds = checked["thresholds"], checked["contact_thresholds"]
+        (self.position_tolerance, self.command_tolerance, self.dwell, self.hold_time, self.release_time,
+         self.stale_time) = (float(x) for x in s["timing"])
         self.compensate = bool(s["compensate"])
         if s["filter_tau"] != self.filter.tau:
             self.set_filter_tau(s["filter_tau"])
@@ -329,13 +402,11 @@ class MomentumObserver:
         if self._delay is not None and s["delay"] is not None:
             self._delay.set_state(s["delay"])
         self.t_prev = s["t_prev"]
-        self.p_prev = np.array(s["p_prev"]); self.beta_prev = np.array(s["beta_prev"])
-        self.r_prime = np.array(s["r_prime"]); self.tau_f = np.array(s["tau_f"])
-        if "type" in s:                 # states taken before observer types existed: momentum
-            self.type = s["type"]
-            self.kalman.set_state(s["kalman"])
-            self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_intensity = (
-                np.array(v, dtype=float) for v in s["kalman_settings"])
+        self.p_prev, self.beta_prev = checked["p_prev"], checked["beta_prev"]
+        self.r_prime, self.tau_f = checked["r_prime"], checked["tau_f"]
+        self.type = s["type"]
+        self.kalman = kalman
+        self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_intensity = ksettings
         self.r = self.K * self.r_prime
         self._h = None
         if s.get("h") is not None:      # the exact coefficients in use when the state was taken
@@ -343,15 +414,16 @@ class MomentumObserver:
             e, g = foh_coefficients(h, self.K_r)
             self._h, self._e, self._g = h, e, g
             self._A, self._B = (1.0 - e) / h, g - (1.0 - e)
-        self.standstill_margin = np.array(s["standstill_margin"])
-        self.q_filtered = np.array(s["q_filtered"])
-        self.qd_filtered = np.array(s["qd_filtered"])
-        self.force = np.array(s["force"])
+        self.standstill_margin = checked["standstill_margin"]
+        self.q_filtered, self.qd_filtered = checked["q_filtered"], checked["qd_filtered"]
+        self.force = checked["force"]
         self.collision = np.array(s["collision"], dtype=bool)
         self.contact = np.array(s["contact"], dtype=bool)
+        self.episode = np.array(s["episode"], dtype=bool)
         self.contact_link = contact_link_index(self.contact)
-        self.flag_state.set_state(s["flags"])
-        self.fault, self.fault_reason = bool(s["fault"]), s["fault_reason"]
-        self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"])
+        self.flag_state = flags
+        self.fault, self.fault_reason = bool(s["fault"]), str(s["fault_reason"])
+        self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"], dtype=float)
+        self._changed_at = s["changed_at"]
         self._restart_after = s["restart_after"]
         self.t_origin = s.get("t_origin")

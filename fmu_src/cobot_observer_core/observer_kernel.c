@@ -17,9 +17,11 @@
  *              kalman set, the Kalman momentum observer's step (observer_kalman.py), residual,
  *              the flag logic of flags.FlagState (standstill widening only at rest, latching),
  *              contact link, FMU outputs.
- * Time (observer.MomentumObserver.time_check): a sample not later than the last one is a
- * TIME_FAULT, an exact repeat (same time, same inputs) a SKIP; after time went backwards,
- * the next later sample returns RESTART (the caller resets the observer and calls again).
+ * Time (observer.MomentumObserver.time_check): a sample not later than the last one (or at a
+ * time that is not finite) is a TIME_FAULT, an exact repeat (same time, same inputs) a SKIP;
+ * after time went backwards, the next later sample returns RESTART (the caller resets the
+ * observer keeping its latched flags, flags.FlagState.restart, and calls again). Inputs equal to
+ * the last processed ones since stale_time or longer are STALE (MomentumObserver.stale_check).
  *
  * Build: cc -O2 -std=c99 -fPIC -shared -ffp-contract=off observer_kernel.c -lm
  * (no FMA contraction, no fast-math: the same roundings as numpy's.)
@@ -97,8 +99,17 @@ static void lowpass(cobs_t *o, const double *u, double h)
     }
 }
 
-/* Input sanity, friction, prefilter for the sample of time t. No state changes on FAULT/SKIP;
- * on OK the filter has advanced and cobs_post must follow (the two are one step). */
+/* the inputs equal (as numbers) those of the last processed sample */
+static int same_inputs(const cobs_t *o)
+{
+    for (int i = 0; i < 3 * o->n; i++)
+        if (o->in[i] != o->in_prev[i])
+            return 0;
+    return 1;
+}
+
+/* Input sanity, friction, prefilter for the sample of time t. No state changes on FAULT/SKIP/
+ * STALE; on OK the filter has advanced and cobs_post must follow (the two are one step). */
 int cobs_pre(cobs_t *o, double t)
 {
     const int n = o->n;
@@ -106,6 +117,8 @@ int cobs_pre(cobs_t *o, double t)
     for (int i = 0; i < 3 * n; i++)
         if (!(fabs(in[i]) <= o->in_limit[i]))      /* NaN lands here too */
             return COBS_FAULT;
+    if (!isfinite(t))
+        return COBS_TIME_FAULT;
     if (o->restart_pending) {
         if (t > o->restart_after)
             return COBS_RESTART;
@@ -121,6 +134,11 @@ int cobs_pre(cobs_t *o, double t)
         }
         return COBS_TIME_FAULT;
     }
+    const int same = o->has_prev && same_inputs(o);
+    if (same && o->stale_time > 0.0 && t - o->changed_at >= o->stale_time - TIME_EPS)
+        return COBS_STALE;
+    if (!same)
+        o->changed_at = t;
     memcpy(o->in_prev, in, 3 * n * sizeof(double));
     const double *q = in, *qd = in + n, *tau = in + 2 * n;
     double *u = o->u;
@@ -152,15 +170,18 @@ int cobs_pre(cobs_t *o, double t)
 void cobs_outputs(cobs_t *o)
 {
     const int n = o->n;
-    uint8_t any = 0;
+    uint8_t any = 0, ep = 0;
     for (int j = 0; j < n; j++) {
         o->out_r[j] = o->r[j];
         o->out_tau_f[j] = o->tau_f[j];
         o->out_col[j] = o->collision[j];
         o->out_con[j] = o->contact[j];
+        o->out_episode[j] = o->episode[j];
         any |= o->collision[j];
+        ep |= o->episode[j];
     }
     *o->out_col_any = any;
+    *o->out_episode_any = ep;
     *o->out_con_any = o->contact_link > 0;
     *o->out_fault = 0;
     *o->out_link = o->contact_link;
@@ -247,40 +268,48 @@ int64_t cobs_post(cobs_t *o)
         o->q_filtered[j] = qf[j];
         o->qd_filtered[j] = qdf[j];
         const double a = fabs(o->r[j]);
-        double widen = 0.0;
-        if (o->widen) {                                  /* flags.FlagState.rest_ok */
-            const double t = o->t_cur;
-            const int still = fabs(qdf[j]) < o->standstill_velocity;
-            int ok;
-            if (o->has_command) {
-                const int cmd_rest = fabs(o->cmd[n + j]) < o->standstill_velocity;   /* NaN: moving */
-                o->stalled[j] = (uint8_t)((o->stalled[j] || (still && !cmd_rest)) && still);
-                ok = still && !o->stalled[j] && cmd_rest
-                     && fabs(o->in[j] - o->cmd[j]) <= o->command_tolerance;
-            } else {
-                if (still && (!o->resting[j] || fabs(qf[j] - o->anchor[j]) > o->position_tolerance)) {
-                    o->anchor[j] = qf[j];
-                    o->rest_since[j] = t;
-                }
-                o->resting[j] = (uint8_t)still;
-                ok = still && t - o->rest_since[j] >= o->dwell - TIME_EPS;
+        /* flags.FlagState.rest_ok: where the widening may apply (ok), where the joint holds a pose */
+        const double t = o->t_cur;
+        const int still = fabs(qdf[j]) < o->standstill_velocity;
+        int ok, hold;
+        if (o->has_command) {
+            const int cmd_rest = fabs(o->cmd[n + j]) < o->standstill_velocity;   /* NaN: moving */
+            o->stalled[j] = (uint8_t)((o->stalled[j] || (still && !cmd_rest)) && still);
+            hold = still && !o->stalled[j] && cmd_rest;
+            ok = hold && fabs(o->in[j] - o->cmd[j]) <= o->command_tolerance;
+        } else {
+            if (still && (!o->resting[j] || fabs(qf[j] - o->anchor[j]) > o->position_tolerance)) {
+                o->anchor[j] = qf[j];
+                o->rest_since[j] = t;
             }
+            o->resting[j] = (uint8_t)still;
+            hold = still;
+            ok = still && t - o->rest_since[j] >= o->dwell - TIME_EPS;
+        }
+        double widen = 0.0;
+        if (o->widen && ok) {
             double w = fabs(qdf[j]);
             w *= -1.0 / o->standstill_velocity;
             w += 1.0;
-            w = (w > 0.0 ? w : 0.0) * o->ssm[j];
-            widen = ok ? w : 0.0;
+            widen = (w > 0.0 ? w : 0.0) * o->ssm[j];
         }
         o->widen_now[j] = widen;
         const int raw = a > o->th[j] + widen;
         o->contact[j] = a > o->cth[j] + widen;
         const int above = raw || a > o->cth[j];
-        if (above)
-            o->last_above[j] = o->t_cur;
-        if (o->acknowledge)
+        if (above && o->last_above[j] != INFINITY)      /* +inf: latched across a restart */
+            o->last_above[j] = t;
+        if (o->acknowledge) {
             o->held[j] = (uint8_t)raw;
-        else
-            o->held[j] = (uint8_t)(raw || (o->held[j] && (above || o->t_cur - o->last_above[j] < o->hold_time - TIME_EPS)));
+            o->last_above[j] = above ? t : -INFINITY;
+        } else {
+            o->held[j] = (uint8_t)(raw || (o->held[j] && (above || t - o->last_above[j] < o->hold_time - TIME_EPS)));
+        }
+        /* contact episode: released at the (widened) threshold where the joint holds a pose */
+        const int ep_above = raw || a > (hold ? o->th[j] : o->cth[j]) + widen;
+        if (ep_above)
+            o->episode_above[j] = t;
+        o->episode[j] = (uint8_t)(raw || (o->episode[j] && (ep_above || t - o->episode_above[j] < o->release_time - TIME_EPS)));
         o->collision[j] = o->held[j];
         if (o->contact[j])
             link = j + 1;

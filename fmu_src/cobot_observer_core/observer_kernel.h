@@ -7,12 +7,13 @@
 #include <stdint.h>
 #include <string.h>
 
-#define COBS_ABI 4
+#define COBS_ABI 5
 #define N_BASIS 6            /* effects.BASIS: qd, 1, sin q, cos q, sin 2q, cos 2q */
 #define STEP_RTOL 1e-9       /* filters.STEP_RTOL */
 #define TIME_EPS 1e-9        /* flags.TIME_EPS */
 
-enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2, COBS_TIME_FAULT = 3, COBS_RESTART = 4 };
+/* TIME_FAULT: time not finite or not after the last sample's; STALE: q, qd, tau unchanged for stale_time */
+enum { COBS_OK = 0, COBS_FAULT = 1, COBS_SKIP = 2, COBS_TIME_FAULT = 3, COBS_RESTART = 4, COBS_STALE = 5 };
 
 typedef struct {
     int32_t abi, n, n_exp;
@@ -51,6 +52,12 @@ typedef struct {
     const double *k_tau, *k_p, *k_d;
     double *p_hat, *P_pp, *P_pd, *P_dd;
     int32_t kalman;
+    /* ABI 5: stale-input watchdog (stale_time, 0 = off; changed_at: first sample of the current
+     * identical inputs) and contact episodes (flags.py: release_time, per-joint state, outputs) */
+    double stale_time, release_time, changed_at;
+    uint8_t *episode;
+    double *episode_above;
+    uint8_t *out_episode, *out_episode_any;
 } cobs_t;
 
 int cobs_abi(void);

@@ -5,7 +5,8 @@ Friction, measurement correction and the prefilter act on whole columns, pinocch
 mapped over the rows (``RigidBodyModel.observer_terms_batch``), the momentum update is a
 first-order recursion (``lfilter`` on uniform steps) and the flags come from
 :func:`.flags.offline_flags`. Time that does not advance splits the recording into
-stretches that each start afresh, as the streaming observer restarts (``time_check``).
+stretches that each start afresh, as the streaming observer restarts (``time_check``);
+stale inputs (``stale_check``) are fault rows the observer steps over.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from scipy.signal import lfilter
 from .contact import contact_link_index
 from .errors import InputError
 from .filters import delay_offline, foh_coefficients, lowpass_offline, uniform_steps
-from .flags import offline_flags
+from .flags import TIME_EPS, offline_flags
 from .model import ArmModel
 from .observer import MomentumObserver, ObserverResult
 from .observer_kalman import kalman_offline
@@ -42,27 +43,48 @@ def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
         raise InputError(f"time must increase strictly: row {k + 1} has t={t[k]} after t={t[k - 1]}")
 
 
-def time_segments(t, inputs) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+def stale_rows(t, inputs, stale_time: float) -> np.ndarray:
+    """Rows whose inputs have been bit-identical for ``stale_time`` s or longer (0: none), as
+    :meth:`MomentumObserver.stale_check` rejects them; for a recording whose time increases."""
+    N = len(t)
+    if stale_time <= 0 or N < 2:
+        return np.zeros(N, bool)
+    same = np.concatenate([[False], np.all(inputs[1:] == inputs[:-1], axis=1)])
+    if not same.any():
+        return np.zeros(N, bool)
+    run_start = np.maximum.accumulate(np.where(~same, np.arange(N), 0))
+    return same & (t - t[run_start] >= stale_time - TIME_EPS)
+
+
+def time_segments(t, inputs, stale_time: float = 0.0) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
     """Split a recording where time does not advance, as :meth:`MomentumObserver.time_check` does.
 
     Returns (segments: row indices each processed from a fresh start, fault rows, skipped rows:
-    exact repeats whose outputs are those of the row before).
+    exact repeats whose outputs are those of the row before). Stale rows (``stale_time``) are
+    faults inside a segment: the observer holds its state over them.
     """
     N = len(t)
     segments, faults, skips = [], [], []
-    cur: list[int] = [0]
-    t_prev, last, restart_after = t[0], 0, None
     if np.all(np.diff(t) > 0):               # the common case, without a Python loop
-        return [np.arange(N)], np.zeros(0, int), np.zeros(0, int)
+        stale = stale_rows(t, inputs, stale_time)
+        return [np.flatnonzero(~stale)], np.flatnonzero(stale), np.zeros(0, int)
+    cur: list[int] = [0]
+    t_prev, last, restart_after, changed_at = t[0], 0, None, t[0]
     for k in range(1, N):
         if restart_after is not None:
             if t[k] > restart_after:         # the observer restarts here
-                restart_after, cur, t_prev, last = None, [k], t[k], k
+                restart_after, cur, t_prev, last, changed_at = None, [k], t[k], k, t[k]
                 continue
             restart_after = t[k]
             faults.append(k)
             continue
         if t[k] > t_prev:
+            same = np.array_equal(inputs[k], inputs[last])
+            if same and stale_time > 0 and t[k] - changed_at >= stale_time - TIME_EPS:
+                faults.append(k)
+                continue
+            if not same:
+                changed_at = t[k]
             cur.append(k)
             t_prev, last = t[k], k
         elif t[k] == t_prev and np.array_equal(inputs[k], inputs[last]):
@@ -85,25 +107,31 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
 
     Vectorised: friction, measurement correction and the prefilter act on whole
     columns; only the pinocchio calls run per sample. ``q_d``, ``qd_d`` (N, n): the commanded
-    motion, if recorded. Rows whose time does not advance are faults (every collision flag
-    set), exact repeats keep the outputs of the row before, as in the streaming observer.
+    motion, if recorded. Rows whose time does not advance and rows of stale inputs are faults
+    (every collision flag set), exact repeats keep the outputs of the row before, as in the
+    streaming observer; flags latched when time went backwards stay raised after the restart.
     """
     t = np.asarray(t, dtype=float)
     q, qd, tau = (np.asarray(x, dtype=float) for x in (q, qd, tau))
     n = model.n
     check_inputs(t, q, qd, tau, n, time_faults=True)
     command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
-    if np.all(np.diff(t) > 0):               # the common case: one stretch, nothing to split
-        return _run_segment(model, t, q, qd, tau, filter_tau, command, t[0])
-    segs, faults, _repeats = time_segments(t, np.hstack([q, qd, tau]))
-    parts = [_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
-                          None if command is None else (command[0][ix], command[1][ix]), t[0]) for ix in segs]
+    stale_time = model.settings.stale_input_time
+    inputs = np.hstack([q, qd, tau])
+    if np.all(np.diff(t) > 0) and not stale_rows(t, inputs, stale_time).any():
+        return _run_segment(model, t, q, qd, tau, filter_tau, command, t[0])   # one stretch
+    segs, faults, _repeats = time_segments(t, inputs, stale_time)
+    parts, latched = [], None
+    for ix in segs:
+        parts.append(_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
+                                  None if command is None else (command[0][ix], command[1][ix]), t[0], latched))
+        latched = parts[-1].collision[-1]     # held when the next restart comes
     N = len(t)
     first = parts[0]
     out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
                                                                dtype=getattr(first, f).dtype))
            for f in ("r", "collision", "collision_any", "contact", "tau_f", "qd_filtered", "threshold",
-                     "contact_link", "force", "fault", "widening", "rest_weight")}
+                     "contact_link", "force", "fault", "widening", "rest_weight", "episode")}
     written = np.zeros(N, bool)
     for ix, res in zip(segs, parts):
         for f, arr in out.items():
@@ -123,9 +151,11 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     return ObserverResult(t, **out)
 
 
-def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float) -> ObserverResult:
+def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float,
+                 latched=None) -> ObserverResult:
     """One stretch of strictly increasing time from a fresh observer (``t_origin``: the recording's
-    first time, friction_drift's t = 0, as the streaming observer keeps it across a restart)."""
+    first time, friction_drift's t = 0, as the streaming observer keeps it across a restart;
+    ``latched``: the flags held when it restarted)."""
     obs = MomentumObserver(model)
     if filter_tau is not None:
         obs.set_filter_tau(filter_tau)
@@ -166,7 +196,7 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
                 r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
                               - g * (beta[k] - beta[k - 1]))
     r = r_prime * obs.K
-    col, con, widen, rest_w = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command)
+    col, con, widen, rest_w, episode = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command, latched)
     force = None
     link = contact_link_index(con)
     if obs.force_estimator is not None:
@@ -174,4 +204,4 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
         for k in np.flatnonzero(link):
             force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
     return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
-                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w)
+                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w, episode)

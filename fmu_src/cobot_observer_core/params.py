@@ -56,6 +56,9 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
                                   # not at rest (stiction alone holds a servo error below it)
     "standstill_dwell": 0.5,      # [s] without a command, widen only after this long at rest
     "hold_time": 0.5,             # [s] a raised collision flag drops this long after |r| < contact level
+    "contact_release_time": 0.05,  # [s] a contact episode ends this long after |r| <= its release level
+    "stale_input_time": 1.0,      # [s] q, qd, tau bit-identical this long while time advances: a fault
+                                  # (a frozen sensor or master); 0 = no check
     "tcp_frame": None,            # frame for the contact-force estimate; None = last frame of the URDF
     "force_estimate": True,       # compute F_hat = (J_v^T)^+ r at tcp_frame
     # Kalman observer only (observer_kalman.py), per joint:
@@ -180,7 +183,8 @@ def validate_observer(obs: Any, where: str) -> dict:
             if key != "K_r" and x < 0:
                 raise ModelError(f"{where}: '{key}' must be >= 0, got {x}")
     for key in ("filter_tau", "zero_velocity_band", "standstill_velocity", "standstill_position_tolerance",
-                "standstill_command_tolerance", "standstill_dwell", "hold_time"):
+                "standstill_command_tolerance", "standstill_dwell", "hold_time", "contact_release_time",
+                "stale_input_time"):
         x = out[key]
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
             raise ModelError(f"{where}: '{key}' must be a number >= 0, got {x!r}")

@@ -29,7 +29,7 @@ from cobot_observer_core import MomentumObserver, kernel
 from cobot_observer_core.errors import ModelError
 from cobot_observer_core.fmi import VarInfo
 from cobot_observer_core.model import ArmModel
-from cobot_observer_core.observer_fmu import ABSURD_Q, ObserverFmu
+from cobot_observer_core.observer_fmu import ABSURD_Q, PARAMETER_RULES, ObserverFmu
 from cobot_observer_core.params import save_params
 
 NMAX = 32        # cobs_native.h COBS_NMAX
@@ -76,14 +76,16 @@ def observer_variables(urdf: Path, params, defaults: dict | None = None) -> Vari
                      ("tau_f", impl.tau_f), ("F_est", impl.F), ("K_r", impl.K_r), ("K", impl.K),
                      ("threshold", impl.th), ("contact_threshold", impl.cth),
                      ("standstill_margin", impl.ssm), ("kalman_torque_noise", impl.ktau),
-                     ("kalman_momentum_noise", impl.kp), ("kalman_disturbance_intensity", impl.kd)):
+                     ("kalman_momentum_noise", impl.kp), ("kalman_disturbance_intensity", impl.kd),
+                     ("contact_episode", impl.ep)):
         starts[base] = sl.start
     for name, vr in (("acknowledge", impl.ack), ("collision_any", impl.col_any), ("contact_any", impl.con_any),
                      ("fault", impl.fault), ("contact_link", impl.link), ("standstill_position_tolerance", impl.ptol),
                      ("standstill_command_tolerance", impl.ctol), ("standstill_dwell", impl.dwell),
                      ("hold_time", impl.hold), ("filter_tau", impl.ftau), ("friction_compensation", impl.fcomp),
                      ("compiled_kernel", impl.ckern), ("command_inputs", impl.cmd_on),
-                     ("observer_type", impl.otype)):
+                     ("observer_type", impl.otype), ("stale_input_time", impl.stale),
+                     ("contact_release_time", impl.release), ("contact_episode_any", impl.ep_any)):
         starts[name] = vr
     n = impl.n
     # the C layer relies on these runs of consecutive references (as the kernel does)
@@ -179,6 +181,9 @@ def model_header(identifier: str, guid: str, model: ArmModel, variables: Variabl
     lines += ["", "extern const char *const COBS_VAR_NAME[COBS_NVARS];",
               "extern const char COBS_VAR_KIND[COBS_NVARS + 1];    /* r, b, i per reference */",
               "extern const unsigned char COBS_VAR_FIXED[COBS_NVARS];   /* fixed parameters */",
+              "extern const char COBS_VAR_CAUSALITY[COBS_NVARS + 1];    /* i input, o output, p parameter */",
+              "/* valid values per variable: 0 any, 1 finite >= 0, 2 finite > 0, 3 observer type 0 or 1 */",
+              "extern const unsigned char COBS_VAR_RULE[COBS_NVARS];",
               "extern const double COBS_START_REAL[COBS_NVARS];",
               "extern const unsigned char COBS_START_BOOL[COBS_NVARS];",
               "extern const int COBS_START_INT[COBS_NVARS];",
@@ -203,6 +208,11 @@ def model_source(model: ArmModel, obs: MomentumObserver, variables: Variables, u
     names = ", ".join(_c_string(v.name) for v in info)
     kinds = "".join({"real": "r", "boolean": "b", "integer": "i"}[v.kind] for v in info)
     fixed = [int(v.causality == "parameter" and v.variability == "fixed") for v in info]
+    caus = "".join({"input": "i", "output": "o", "parameter": "p"}[v.causality] for v in info)
+    rule_code = {None: 0, ">= 0": 1, "> 0": 2}
+    rules = [3 if v.name == "observer_type" else
+             rule_code[PARAMETER_RULES.get(v.name.split("[")[0])] if v.causality == "parameter" else 0
+             for v in info]
     sreal = [float(v.start) if v.kind == "real" and v.start is not None else 0.0 for v in info]
     sbool = [int(bool(v.start)) if v.kind == "boolean" else 0 for v in info]
     sint = [int(v.start) if v.kind == "integer" and v.start is not None else 0 for v in info]
@@ -217,6 +227,8 @@ def model_source(model: ArmModel, obs: MomentumObserver, variables: Variables, u
            f"const char *const COBS_VAR_NAME[COBS_NVARS] = {{{names}}};",
            f"const char COBS_VAR_KIND[COBS_NVARS + 1] = {_c_string(kinds)};",
            f"const unsigned char COBS_VAR_FIXED[COBS_NVARS] = {{{', '.join(map(str, fixed))}}};",
+           f"const char COBS_VAR_CAUSALITY[COBS_NVARS + 1] = {_c_string(caus)};",
+           f"const unsigned char COBS_VAR_RULE[COBS_NVARS] = {{{', '.join(map(str, rules))}}};",
            f"const double COBS_START_REAL[COBS_NVARS] = {{{', '.join(map(_num, sreal))}}};",
            f"const unsigned char COBS_START_BOOL[COBS_NVARS] = {{{', '.join(map(str, sbool))}}};",
            f"const int COBS_START_INT[COBS_NVARS] = {{{', '.join(map(str, sint))}}};", "",

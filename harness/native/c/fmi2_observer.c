@@ -5,21 +5,30 @@
  * (cobs_model.h, generated from ObserverFmu), the same observer kernel (observer_kernel.c), and
  * G, M, C^T qd from the generated model (cobs_model.c, cobs_dynamics.c) in place of pinocchio's.
  *
+ *   fail-safe     whenever the observer cannot vouch for its residual, `fault` and every collision
+ *                 flag are asserted until it can again: before the first processed sample, for a
+ *                 refused step, bad inputs, time that is not finite or does not advance, stale inputs
  *   doStep(t, h)  processes the input sample of time t; the outputs are that sample's residual.
- *                 h <= 0: fmi2Error, nothing changes. Bad inputs (NaN, Inf, absurd) and time that
- *                 does not advance: fmi2OK with `fault` and every collision flag asserted, the state
- *                 held (one warning per fault episode); an exact repeat is skipped; after time went
- *                 backwards the observer restarts at the next later sample.
+ *                 h <= 0, not initialised, an unusable parameter: fmi2Error, the state unchanged,
+ *                 outputs fail-safe. Bad inputs (NaN, Inf, absurd), time that is not finite or does
+ *                 not advance, inputs unchanged for stale_input_time: fmi2OK with the outputs
+ *                 fail-safe and the state held (one warning per fault episode); an exact repeat is
+ *                 skipped; after time went backwards the observer restarts at the next later sample
+ *                 (flags latched then stay until acknowledged). contact_episode[i]: the non-latching
+ *                 contact episodes (flags.py).
  *   observer      observer_type 0: first-order momentum observer, 1: Kalman momentum observer
  *                 (observer_kalman.py) with its kalman_* settings; both in observer_kernel.c
  *   parameters    fixed ones (K_r, K, filter_tau, compiled_kernel, command_inputs, observer_type,
  *                 kalman_*) set after
- *                 initialisation are refused: fmi2Error, the value in use stays. Invalid values
- *                 fail fmi2ExitInitializationMode (or, for a tunable one changed later, the next
- *                 doStep) with fmi2Error and a message naming the parameter; the instance stays
- *                 usable.
+ *                 initialisation are refused: fmi2Error, the value in use stays. Invalid values fail
+ *                 fmi2ExitInitializationMode with fmi2Error and a message naming the parameter (the
+ *                 instance stays usable); an invalid value of a tunable one set later is refused at
+ *                 once (fmi2Error, the value in use stays). After fmi2Terminate every set is refused.
  *   state         fmi2Get/SetFMUstate, fmi2Serialize/DeSerializeFMUstate hold the whole state
- *                 (variables, observer, filter, flags); fmi2Reset returns to the instantiated state.
+ *                 (variables, observer, filter, flags, the mode); restoring re-derives the model's
+ *                 constants and the parameters in use from the state's variable values. Serialized
+ *                 bytes carry the joint count, the GUID and a checksum; bytes that do not match are
+ *                 refused (fmi2Error). fmi2Reset returns to the instantiated state.
  * Each instance owns all of its memory: any number of instances per process.
  *
  * Compiled with -DCOBS_TRIVIAL it is the benchmark's floor: the same interface, a doStep that does
@@ -41,7 +50,7 @@
 #define NV COBS_NVARS
 #define NBASIS (6 + COBS_N_EXP)
 #define STATE_MAGIC 0x53424f43u      /* "COBS" */
-#define STATE_VERSION 2u           /* 2: the Kalman observer's settings and state */
+#define STATE_VERSION 3u           /* 3: episodes, stale watchdog, the mode, a checksum */
 
 #if COBS_N > COBS_NMAX
 #error "more joints than COBS_NMAX"
@@ -64,15 +73,18 @@ typedef struct {
     double force[3], in_prev[3 * N];
     double anchor[N], rest_since[N], last_above[N], widen_now[N];
     double G[N], M[N * N], ctq[N];
+    uint8_t episode[N];
+    double episode_above[N];
     double filter_tau;               /* the prefilter's time constant in use */
-    int faulted, dirty;
-    cobs_t k;                        /* scalars; its pointers are re-bound after a copy */
+    double last_time;                /* t + h of the last completed doStep (fmi2LastSuccessfulTime) */
+    int32_t mode, faulted, dirty;
+    cobs_t k;                        /* scalars; its constants and pointers are re-derived after a copy */
 } state_t;
 
 typedef struct {
     state_t s;
     cobs_kin_t kin;
-    int mode, initialized, logging_on;
+    int logging_on;
     char *name;
     fmi2CallbackFunctions cb;
 } inst_t;
@@ -80,7 +92,10 @@ typedef struct {
 typedef struct {
     uint32_t magic, version, size, n;
     char guid[64];
+    uint64_t checksum;               /* FNV-1a over the state's bytes */
 } state_header_t;
+
+#define INITIALIZED(o) ((o)->s.mode == MODE_STEP || (o)->s.mode == MODE_TERMINATED)
 
 /* -- logging --------------------------------------------------------------------------------- */
 static void logf_(inst_t *o, fmi2Status status, const char *fmt, ...)
@@ -140,6 +155,29 @@ static void bind(inst_t *o)
     k->resting = s->resting; k->held = s->held; k->stalled = s->stalled;
     k->anchor = s->anchor; k->rest_since = s->rest_since; k->last_above = s->last_above;
     k->widen_now = s->widen_now;
+    k->episode = s->episode; k->episode_above = s->episode_above;
+    k->out_episode = s->bools + VR_CONTACT_EPISODE;
+    k->out_episode_any = s->bools + VR_CONTACT_EPISODE_ANY;
+}
+
+/* the model's constants in the kernel (never taken from a state's bytes) */
+static void constants(cobs_t *k)
+{
+    k->abi = COBS_ABI; k->n = N; k->n_exp = COBS_N_EXP;
+    k->friction_on_raw = COBS_FRICTION_ON_RAW;
+    k->measurement = COBS_MEASUREMENT;
+    k->has_force = COBS_HAS_FORCE;
+    k->band = COBS_BAND;
+    k->standstill_velocity = COBS_STANDSTILL_VELOCITY;
+}
+
+/* fault and every collision flag asserted: the observer cannot vouch for its residual */
+static void fail_safe_outputs(state_t *s)
+{
+    for (int j = 0; j < N; j++)
+        s->bools[VR_COLLISION + j] = 1;
+    s->bools[VR_COLLISION_ANY] = 1;
+    s->bools[VR_FAULT] = 1;
 }
 
 /* filters.LowPass.reset */
@@ -152,10 +190,14 @@ static void filter_reset(state_t *s)
     s->k.filter_e = s->k.filter_g = 0.0;
 }
 
-/* MomentumObserver.reset (+ CompiledStep.from_observer): the observer's state, not its settings */
-static void observer_reset(state_t *s)
+/* MomentumObserver.reset (+ CompiledStep.from_observer): the observer's state, not its settings;
+ * keep_latch: the restart after time went backwards, latched flags stay until acknowledged
+ * (flags.FlagState.restart) */
+static void observer_reset(state_t *s, int keep_latch)
 {
     cobs_t *k = &s->k;
+    uint8_t held[N];
+    memcpy(held, s->held, sizeof held);
     filter_reset(s);
     k->has_prev = 0; k->t_prev = 0.0; k->t_cur = 0.0; k->h = 0.0;
     k->restart_pending = 0; k->restart_after = 0.0;
@@ -165,10 +207,15 @@ static void observer_reset(state_t *s)
     Z(p_prev); Z(beta_prev); Z(r_prime); Z(r); Z(tau_f); Z(q_filtered); Z(qd_filtered);
     Z(e); Z(g); Z(A); Z(B); Z(collision); Z(contact); Z(resting); Z(held); Z(stalled);
     Z(force); Z(in_prev); Z(anchor); Z(rest_since); Z(widen_now);
-    Z(p_hat); Z(P_pp); Z(P_pd); Z(P_dd);
+    Z(p_hat); Z(P_pp); Z(P_pd); Z(P_dd); Z(episode);
 #undef Z
-    for (int j = 0; j < N; j++)
-        s->last_above[j] = -INFINITY;
+    k->changed_at = 0.0;
+    for (int j = 0; j < N; j++) {
+        s->held[j] = keep_latch ? held[j] : 0;
+        s->collision[j] = s->held[j];
+        s->last_above[j] = s->held[j] ? INFINITY : -INFINITY;
+        s->episode_above[j] = -INFINITY;
+    }
 }
 
 /* a freshly instantiated FMU: start values, the model's settings, a fresh observer */
@@ -182,38 +229,46 @@ static void instance_reset(inst_t *o)
         s->ints[i] = COBS_START_INT[i];
     }
     cobs_t *k = &s->k;
-    k->abi = COBS_ABI; k->n = N; k->n_exp = COBS_N_EXP;
-    k->friction_on_raw = COBS_FRICTION_ON_RAW;
-    k->measurement = COBS_MEASUREMENT;
-    k->has_force = COBS_HAS_FORCE;
-    k->band = COBS_BAND;
-    k->standstill_velocity = COBS_STANDSTILL_VELOCITY;
+    constants(k);
     s->filter_tau = s->reals[VR_FILTER_TAU];
     k->filter_tau = s->filter_tau;
     bind(o);
-    observer_reset(s);
+    observer_reset(s, 0);
+    fail_safe_outputs(s);                    /* nothing processed yet */
     s->faulted = 0;
     s->dirty = 1;
-    o->mode = MODE_INSTANTIATED;
-    o->initialized = 0;
+    s->mode = MODE_INSTANTIATED;
 }
 
 /* -- parameters (ObserverFmu._apply_parameters + CompiledStep.load_settings) -------------------- */
-static int check_array(inst_t *o, const char *name, const double *v, int lo_positive)
+/* why v is not a valid value of variable vr (NULL: it is); ObserverFmu's PARAMETER_RULES */
+static const char *value_problem(fmi2ValueReference vr, double v)
 {
-    int bad = 0;
-    for (int j = 0; j < N; j++)
-        if (!isfinite(v[j]) || (lo_positive && v[j] <= 0.0) || v[j] < 0.0)
-            bad = 1;
-    if (!bad)
-        return 0;
-    char list[512];
-    int len = 0;
-    for (int j = 0; j < N && len < (int)sizeof list - 32; j++)
-        len += snprintf(list + len, sizeof list - len, "%s%.17g", j ? ", " : "", v[j]);
-    logf_(o, fmi2Error, "parameter %s = [%s] is invalid (%s)", name, list,
-          lo_positive ? "must be > 0" : "must be >= 0");
-    return 1;
+    switch (COBS_VAR_RULE[vr]) {
+    case 1: return isfinite(v) && v >= 0.0 ? NULL : "must be >= 0";
+    case 2: return isfinite(v) && v > 0.0 ? NULL : "must be > 0";
+    case 3: return v == 0.0 || v == 1.0 ? NULL : "0 = momentum, 1 = kalman";
+    default: return NULL;
+    }
+}
+
+static double value_of(const state_t *s, int vr)
+{
+    return COBS_VAR_KIND[vr] == 'i' ? (double)s->ints[vr] : COBS_VAR_KIND[vr] == 'r' ? s->reals[vr] : 0.0;
+}
+
+/* the first invalid parameter, logged; 0 if all are valid */
+static int check_parameters(inst_t *o)
+{
+    for (int vr = 0; vr < NV; vr++) {
+        const double v = value_of(&o->s, vr);
+        const char *why = value_problem((fmi2ValueReference)vr, v);
+        if (why) {
+            logf_(o, fmi2Error, "parameter %s = %.17g is invalid (%s)", COBS_VAR_NAME[vr], v, why);
+            return 1;
+        }
+    }
+    return 0;
 }
 
 static int apply_parameters(inst_t *o, int initial)
@@ -221,36 +276,10 @@ static int apply_parameters(inst_t *o, int initial)
     state_t *s = &o->s;
     cobs_t *k = &s->k;
     const double *R = s->reals;
-    static const struct { const char *name; int vr; } timing[] = {
-        {"standstill_position_tolerance", VR_STANDSTILL_POSITION_TOLERANCE},
-        {"standstill_command_tolerance", VR_STANDSTILL_COMMAND_TOLERANCE},
-        {"standstill_dwell", VR_STANDSTILL_DWELL}, {"hold_time", VR_HOLD_TIME}};
-    for (int i = 0; i < 4; i++) {
-        const double v = R[timing[i].vr];
-        if (!(isfinite(v) && v >= 0.0)) {
-            logf_(o, fmi2Error, "parameter %s = %.17g is invalid (must be >= 0)", timing[i].name, v);
-            return 1;
-        }
-    }
-    if (check_array(o, "K_r", R + VR_K_R, 1) || check_array(o, "K", R + VR_K, 0)
-        || check_array(o, "threshold", R + VR_THRESHOLD, 0)
-        || check_array(o, "contact_threshold", R + VR_CONTACT_THRESHOLD, 0)
-        || check_array(o, "standstill_margin", R + VR_STANDSTILL_MARGIN, 0)
-        || check_array(o, "kalman_torque_noise", R + VR_KALMAN_TORQUE_NOISE, 0)
-        || check_array(o, "kalman_momentum_noise", R + VR_KALMAN_MOMENTUM_NOISE, 1)
-        || check_array(o, "kalman_disturbance_intensity", R + VR_KALMAN_DISTURBANCE_INTENSITY, 1))
+    if (check_parameters(o))
         return 1;
     const int64_t otype = s->ints[VR_OBSERVER_TYPE];
-    if (otype != 0 && otype != 1) {
-        logf_(o, fmi2Error, "parameter observer_type = %lld is invalid (0 = momentum, 1 = kalman)",
-              (long long)otype);
-        return 1;
-    }
     const double ftau = R[VR_FILTER_TAU];
-    if (!(isfinite(ftau) && ftau >= 0.0)) {
-        logf_(o, fmi2Error, "parameter filter_tau = %.17g is invalid (must be >= 0)", ftau);
-        return 1;
-    }
     if (initial) {
         if (memcmp(s->K_r, R + VR_K_R, sizeof s->K_r) != 0)
             k->obs_h = 0.0;                  /* coefficients of the old gain: recompute */
@@ -275,6 +304,8 @@ static int apply_parameters(inst_t *o, int initial)
     k->command_tolerance = R[VR_STANDSTILL_COMMAND_TOLERANCE];
     k->dwell = R[VR_STANDSTILL_DWELL];
     k->hold_time = R[VR_HOLD_TIME];
+    k->stale_time = R[VR_STALE_INPUT_TIME];
+    k->release_time = R[VR_CONTACT_RELEASE_TIME];
     int any = 0;
     for (int j = 0; j < N; j++) {            /* the widening never exceeds the static friction */
         const double m = R[VR_STANDSTILL_MARGIN + j];
@@ -314,11 +345,17 @@ static fmi2Status fault(inst_t *o, double t, const char *problem)
     if (!s->faulted)
         logf_(o, fmi2Warning, "t=%.17g: fault, %s; outputs fail-safe (collision asserted)", t, problem);
     s->faulted = 1;
-    for (int j = 0; j < N; j++)
-        s->bools[VR_COLLISION + j] = 1;
-    s->bools[VR_COLLISION_ANY] = 1;
-    s->bools[VR_FAULT] = 1;
+    fail_safe_outputs(s);
     return fmi2OK;
+}
+
+/* a step that is not taken: fmi2Error, the state unchanged, the outputs fail-safe */
+static fmi2Status refused(inst_t *o, double t, const char *problem)
+{
+    logf_(o, fmi2Error, "t=%.17g: %s; outputs fail-safe (fault, collision asserted)", t, problem);
+    o->s.faulted = 1;
+    fail_safe_outputs(&o->s);
+    return fmi2Error;
 }
 
 static fmi2Status do_step(inst_t *o, double t, double h)
@@ -326,27 +363,41 @@ static fmi2Status do_step(inst_t *o, double t, double h)
     state_t *s = &o->s;
     cobs_t *k = &s->k;
     if (!(h > 0.0)) {
-        logf_(o, fmi2Error, "doStep: communication step size must be > 0, got %.17g", h);
-        return fmi2Error;
+        char why[128];
+        snprintf(why, sizeof why, "doStep: communication step size must be > 0, got %.17g", h);
+        return refused(o, t, why);
     }
     if (s->dirty && apply_parameters(o, 0))
-        return fmi2Error;
+        return refused(o, t, "doStep: a parameter is invalid (see the message before)");
     k->has_command = s->bools[VR_COMMAND_INPUTS];
     k->acknowledge = s->bools[VR_ACKNOWLEDGE];
     int status = cobs_pre(k, t);
     if (status == COBS_RESTART) {            /* time went backwards before: start afresh here */
-        observer_reset(s);
+        observer_reset(s, 1);
         status = cobs_pre(k, t);
     }
     if (status == COBS_FAULT) {
         char why[256];
         input_problem(o, why, sizeof why);
+        s->last_time = t + h;
         return fault(o, t, why);
     }
     if (status == COBS_TIME_FAULT) {
         char why[256];
-        snprintf(why, sizeof why, "time %.17g s does not advance past the last sample's %.17g s "
-                 "(or went backwards before)", t, k->t_prev);
+        if (!isfinite(t))
+            snprintf(why, sizeof why, "communication point %g is not finite", t);
+        else
+            snprintf(why, sizeof why, "time %.17g s does not advance past the last sample's %.17g s "
+                     "(or went backwards before)", t, k->t_prev);
+        s->last_time = t + h;
+        return fault(o, t, why);
+    }
+    if (status == COBS_STALE) {
+        char why[256];
+        snprintf(why, sizeof why, "stale inputs: q, qd, tau unchanged since t=%.6g s (%.3g s >= "
+                 "stale_input_time %g s; a frozen sensor or master?)", k->changed_at, t - k->changed_at,
+                 k->stale_time);
+        s->last_time = t + h;
         return fault(o, t, why);
     }
     if (status == COBS_OK) {
@@ -368,6 +419,7 @@ static fmi2Status do_step(inst_t *o, double t, double h)
         if (status == COBS_SKIP)
             cobs_outputs(k);
     }
+    s->last_time = t + h;
     return fmi2OK;
 }
 
@@ -433,32 +485,36 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
     INST(c);
-    (void)toleranceDefined; (void)tolerance; (void)startTime; (void)stopTimeDefined; (void)stopTime;
-    return o->mode == MODE_INSTANTIATED ? fmi2OK : fmi2Error;
+    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    if (o->s.mode != MODE_INSTANTIATED) {
+        logf_(o, fmi2Error, "fmi2SetupExperiment: not in the instantiated state");
+        return fmi2Error;
+    }
+    o->s.last_time = startTime;
+    return fmi2OK;
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 {
     INST(c);
-    if (o->mode != MODE_INSTANTIATED) {
+    if (o->s.mode != MODE_INSTANTIATED) {
         logf_(o, fmi2Error, "fmi2EnterInitializationMode: not in the instantiated state");
         return fmi2Error;
     }
-    o->mode = MODE_INIT;
+    o->s.mode = MODE_INIT;
     return fmi2OK;
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
     INST(c);
-    if (o->mode != MODE_INIT) {
+    if (o->s.mode != MODE_INIT) {
         logf_(o, fmi2Error, "fmi2ExitInitializationMode: not in initialization mode");
         return fmi2Error;
     }
     if (apply_parameters(o, 1))
         return fmi2Error;                    /* still in initialization mode: fix and retry */
-    o->mode = MODE_STEP;
-    o->initialized = 1;
+    o->s.mode = MODE_STEP;
 #ifdef COBS_TRIVIAL
     logf_(o, fmi2OK, "observer step: none (trivial FMU, the benchmark's floor)");
 #else
@@ -473,7 +529,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 fmi2Status fmi2Terminate(fmi2Component c)
 {
     INST(c);
-    o->mode = MODE_TERMINATED;
+    o->s.mode = MODE_TERMINATED;
     return fmi2OK;
 }
 
@@ -484,10 +540,12 @@ fmi2Status fmi2Reset(fmi2Component c)
     return fmi2OK;
 }
 
-static int check_vrs(inst_t *o, const fmi2ValueReference vr[], size_t nvr, char kind, const char *what)
+/* vr (nvr of them) all variables of this kind, and value non-NULL when there are any */
+static int check_vrs(inst_t *o, const fmi2ValueReference vr[], size_t nvr, const void *value, char kind,
+                     const char *what)
 {
-    if (nvr && !vr) {
-        logf_(o, fmi2Error, "%s: no value references", what);
+    if (nvr && (!vr || !value)) {
+        logf_(o, fmi2Error, "%s: %s is NULL", what, !vr ? "the value reference array" : "the value array");
         return 1;
     }
     for (size_t i = 0; i < nvr; i++)
@@ -502,7 +560,7 @@ static int check_vrs(inst_t *o, const fmi2ValueReference vr[], size_t nvr, char 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
     INST(c);
-    if (check_vrs(o, vr, nvr, 'r', "fmi2GetReal"))
+    if (check_vrs(o, vr, nvr, value, 'r', "fmi2GetReal"))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         value[i] = o->s.reals[vr[i]];
@@ -512,7 +570,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
 {
     INST(c);
-    if (check_vrs(o, vr, nvr, 'i', "fmi2GetInteger"))
+    if (check_vrs(o, vr, nvr, value, 'i', "fmi2GetInteger"))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         value[i] = (fmi2Integer)o->s.ints[vr[i]];
@@ -522,7 +580,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
 {
     INST(c);
-    if (check_vrs(o, vr, nvr, 'b', "fmi2GetBoolean"))
+    if (check_vrs(o, vr, nvr, value, 'b', "fmi2GetBoolean"))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         value[i] = o->s.bools[vr[i]] ? fmi2True : fmi2False;
@@ -532,28 +590,42 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
     INST(c);
-    (void)value;
-    return check_vrs(o, vr, nvr, 's', "fmi2GetString") ? fmi2Error : fmi2OK;
+    return check_vrs(o, vr, nvr, value, 's', "fmi2GetString") ? fmi2Error : fmi2OK;
 }
 
-/* which of these references may be set now: inputs always, parameters (fixed ones only before the
- * end of initialisation); refused ones are named in one error message */
-static int settable(inst_t *o, const fmi2ValueReference vr[], size_t nvr, uint8_t *ok)
+/* which of these values may be set now (ok[i]): inputs always, parameters (fixed ones only before
+ * the end of initialisation, tunable ones only with a valid value after it), nothing after
+ * fmi2Terminate; refused ones are named in error messages. `values` (or NULL: Booleans) are the
+ * new values as doubles, for the validity check. Returns whether any was refused. */
+static int settable(inst_t *o, const fmi2ValueReference vr[], size_t nvr, const double *values, uint8_t *ok)
 {
+    if (o->s.mode == MODE_TERMINATED) {
+        logf_(o, fmi2Error, "set after fmi2Terminate: the FMU is terminated; value(s) not set");
+        memset(ok, 0, nvr);
+        return nvr > 0;
+    }
     char names[512];
-    int len = 0, refused_fixed = 0, refused = 0;
+    int len = 0, refused_fixed = 0, refused = 0, invalid = 0;
     names[0] = 0;
     for (size_t i = 0; i < nvr; i++) {
         const fmi2ValueReference v = vr[i];
-        const int param = v >= VR_K_R, input = v < VR_R;
-        ok[i] = (uint8_t)((input || param) && !(o->initialized && COBS_VAR_FIXED[v]));
+        const char caus = COBS_VAR_CAUSALITY[v];
+        ok[i] = (uint8_t)(caus != 'o' && !(INITIALIZED(o) && COBS_VAR_FIXED[v]));
         if (!ok[i]) {
-            if (input || param)
-                refused_fixed = 1;
-            else
+            if (caus == 'o')
                 refused = 1;
+            else
+                refused_fixed = 1;
             if (len < (int)sizeof names - 64)
                 len += snprintf(names + len, sizeof names - len, "%s%s", len ? ", " : "", COBS_VAR_NAME[v]);
+            continue;
+        }
+        const char *why = INITIALIZED(o) && caus == 'p' && values ? value_problem(v, values[i]) : NULL;
+        if (why) {
+            ok[i] = 0;
+            invalid = 1;
+            logf_(o, fmi2Error, "parameter %s = %.17g is invalid (%s); value not set (still the one in use)",
+                  COBS_VAR_NAME[v], values[i], why);
         }
     }
     if (refused_fixed && !refused)
@@ -562,36 +634,35 @@ static int settable(inst_t *o, const fmi2ValueReference vr[], size_t nvr, uint8_
     else if (refused)
         logf_(o, fmi2Error, "%s: outputs or fixed parameters after initialisation cannot be set; value "
               "not set", names);
-    return refused_fixed || refused;
+    return refused_fixed || refused || invalid;
 }
 
-/* Set the settable values among vr (Reals from `reals` or Booleans from `bools`), in chunks of
- * the `ok` buffer; refused ones are logged by settable(). A parameter change marks the settings
- * dirty (the acknowledge input is read per step and does not). */
+/* Set the settable values among vr (Reals from `reals`, Booleans from `bools` or Integers from
+ * `ints`), in chunks of the `ok` buffer; refused ones are logged by settable(). A parameter change
+ * marks the settings dirty (the acknowledge input is read per step and does not). */
 static fmi2Status set_values(inst_t *o, const fmi2ValueReference vr[], size_t nvr, const fmi2Real *reals,
                              const fmi2Boolean *bools, const fmi2Integer *ints)
 {
-    uint8_t ok[NV > 0 ? 4 * NV : 1];
+    uint8_t ok[64];
+    double as_double[64];
     int refused = 0;
     for (size_t i0 = 0; i0 < nvr; i0 += sizeof ok) {
         const size_t m = nvr - i0 < sizeof ok ? nvr - i0 : sizeof ok;
-        refused |= settable(o, vr + i0, m, ok);
+        for (size_t k = 0; k < m; k++)
+            as_double[k] = reals ? reals[i0 + k] : ints ? (double)ints[i0 + k] : 0.0;
+        refused |= settable(o, vr + i0, m, bools ? NULL : as_double, ok);
         for (size_t k = 0; k < m; k++) {
             const fmi2ValueReference v = vr[i0 + k];
             if (!ok[k])
                 continue;
-            if (reals) {
+            if (reals)
                 o->s.reals[v] = reals[i0 + k];
-                if (v >= VR_K_R)
-                    o->s.dirty = 1;
-            } else if (ints) {
+            else if (ints)
                 o->s.ints[v] = ints[i0 + k];
-                o->s.dirty = 1;
-            } else {
+            else
                 o->s.bools[v] = bools[i0 + k] != fmi2False;
-                if (v != VR_ACKNOWLEDGE)
-                    o->s.dirty = 1;
-            }
+            if (COBS_VAR_CAUSALITY[v] == 'p')
+                o->s.dirty = 1;
         }
     }
     return refused ? fmi2Error : fmi2OK;
@@ -601,7 +672,8 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 {
     INST(c);
     /* the common case first: the inputs q, qd, tau in order, every step of most masters */
-    if (nvr == 3 * N && vr && vr[0] == VR_Q && vr[nvr - 1] == VR_Q + 3 * N - 1) {
+    if (nvr == 3 * N && vr && value && vr[0] == VR_Q && vr[nvr - 1] == VR_Q + 3 * N - 1
+        && o->s.mode != MODE_TERMINATED) {
         size_t i = 0;
         while (i < nvr && vr[i] == VR_Q + i)
             i++;
@@ -610,7 +682,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
             return fmi2OK;
         }
     }
-    if (check_vrs(o, vr, nvr, 'r', "fmi2SetReal"))
+    if (check_vrs(o, vr, nvr, value, 'r', "fmi2SetReal"))
         return fmi2Error;
     return set_values(o, vr, nvr, value, NULL, NULL);
 }
@@ -618,7 +690,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[])
 {
     INST(c);
-    if (check_vrs(o, vr, nvr, 'i', "fmi2SetInteger"))
+    if (check_vrs(o, vr, nvr, value, 'i', "fmi2SetInteger"))
         return fmi2Error;
     return set_values(o, vr, nvr, NULL, NULL, value);   /* observer_type; contact_link is refused */
 }
@@ -626,7 +698,7 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[])
 {
     INST(c);
-    if (check_vrs(o, vr, nvr, 'b', "fmi2SetBoolean"))
+    if (check_vrs(o, vr, nvr, value, 'b', "fmi2SetBoolean"))
         return fmi2Error;
     return set_values(o, vr, nvr, NULL, value, NULL);
 }
@@ -634,16 +706,59 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
     INST(c);
-    (void)value;
-    return check_vrs(o, vr, nvr, 's', "fmi2SetString") ? fmi2Error : fmi2OK;
+    return check_vrs(o, vr, nvr, value, 's', "fmi2SetString") ? fmi2Error : fmi2OK;
 }
 
 /* -- state ------------------------------------------------------------------------------------- */
+/* FNV-1a, 64 bit: the serialized state's checksum */
+static uint64_t fnv1a(const uint8_t *p, size_t size)
+{
+    uint64_t h = 1469598103934665603ull;
+    for (size_t i = 0; i < size; i++) {
+        h ^= p[i];
+        h *= 1099511628211ull;
+    }
+    return h;
+}
+
+/* Take over a state (from fmi2GetFMUstate or deserialised): the model's constants and every
+ * pointer re-derived, the mode restored, and for an initialised state the parameters in use
+ * re-derived from its variable values. A state that does not fit leaves the instance as it was. */
+static fmi2Status restore_state(inst_t *o, const state_t *st, const char *what)
+{
+    if (st->mode < MODE_INSTANTIATED || st->mode > MODE_TERMINATED) {
+        logf_(o, fmi2Error, "%s: not a state of this FMU (mode %d)", what, (int)st->mode);
+        return fmi2Error;
+    }
+    state_t *before = (state_t *)malloc(sizeof *before);
+    if (!before) {
+        logf_(o, fmi2Error, "%s: out of memory", what);
+        return fmi2Error;
+    }
+    *before = o->s;
+    o->s = *st;
+    constants(&o->s.k);
+    bind(o);
+    if (INITIALIZED(o) && apply_parameters(o, 1)) {
+        o->s = *before;
+        bind(o);
+        free(before);
+        logf_(o, fmi2Error, "%s: the state's parameters are invalid (see the message before); not restored",
+              what);
+        return fmi2Error;
+    }
+    o->s.dirty = !INITIALIZED(o);
+    free(before);
+    return fmi2OK;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
     INST(c);
-    if (!FMUstate)
+    if (!FMUstate) {
+        logf_(o, fmi2Error, "fmi2GetFMUstate: FMUstate is NULL");
         return fmi2Error;
+    }
     state_t *st = (state_t *)*FMUstate;
     if (!st && !(st = (state_t *)malloc(sizeof *st))) {
         logf_(o, fmi2Error, "fmi2GetFMUstate: out of memory");
@@ -661,10 +776,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
         logf_(o, fmi2Error, "fmi2SetFMUstate: no state");
         return fmi2Error;
     }
-    o->s = *(const state_t *)FMUstate;
-    bind(o);
-    o->s.dirty = 0;
-    return fmi2OK;
+    return restore_state(o, (const state_t *)FMUstate, "fmi2SetFMUstate");
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
@@ -681,6 +793,10 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
 {
     INST(c);
     (void)FMUstate;
+    if (!size) {
+        logf_(o, fmi2Error, "fmi2SerializedFMUstateSize: size is NULL");
+        return fmi2Error;
+    }
     *size = sizeof(state_header_t) + sizeof(state_t);
     return fmi2OK;
 }
@@ -689,16 +805,17 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
                                  size_t size)
 {
     INST(c);
-    if (!FMUstate || size < sizeof(state_header_t) + sizeof(state_t)) {
-        logf_(o, fmi2Error, "fmi2SerializeFMUstate: no state or buffer too small");
+    if (!FMUstate || !serializedState || size < sizeof(state_header_t) + sizeof(state_t)) {
+        logf_(o, fmi2Error, "fmi2SerializeFMUstate: no state, no buffer or a buffer too small");
         return fmi2Error;
     }
     state_header_t hd;
     memset(&hd, 0, sizeof hd);
     hd.magic = STATE_MAGIC; hd.version = STATE_VERSION; hd.size = (uint32_t)sizeof(state_t); hd.n = N;
     strncpy(hd.guid, COBS_GUID, sizeof hd.guid - 1);
-    memcpy(serializedState, &hd, sizeof hd);
     memcpy(serializedState + sizeof hd, FMUstate, sizeof(state_t));
+    hd.checksum = fnv1a((const uint8_t *)serializedState + sizeof hd, sizeof(state_t));
+    memcpy(serializedState, &hd, sizeof hd);
     return fmi2OK;
 }
 
@@ -715,6 +832,10 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     if (hd.magic != STATE_MAGIC || hd.version != STATE_VERSION || hd.size != sizeof(state_t) || hd.n != N
         || strncmp(hd.guid, COBS_GUID, sizeof hd.guid) != 0) {
         logf_(o, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are a state of another FMU or version");
+        return fmi2Error;
+    }
+    if (fnv1a((const uint8_t *)serializedState + sizeof hd, sizeof(state_t)) != hd.checksum) {
+        logf_(o, fmi2Error, "fmi2DeSerializeFMUstate: checksum mismatch (corrupted bytes); not restored");
         return fmi2Error;
     }
     state_t *st = (state_t *)*FMUstate;
@@ -759,12 +880,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
 {
     INST(c);
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (o->mode != MODE_STEP) {
-        logf_(o, fmi2Error, "fmi2DoStep: the FMU is not initialised");
-        return fmi2Error;
-    }
+    if (o->s.mode != MODE_STEP)
+        return refused(o, currentCommunicationPoint, o->s.mode == MODE_TERMINATED ? "fmi2DoStep after fmi2Terminate"
+                       : "fmi2DoStep: the FMU is not initialised");
 #ifdef COBS_TRIVIAL
-    (void)currentCommunicationPoint; (void)communicationStepSize;
+    (void)communicationStepSize;
     return fmi2OK;
 #else
     return do_step(o, currentCommunicationPoint, communicationStepSize);
@@ -789,7 +909,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
 {
     INST(c);
     if (s == fmi2LastSuccessfulTime && value) {
-        *value = o->s.k.has_prev ? o->s.k.t_prev : 0.0;
+        *value = o->s.last_time;             /* t + h of the last completed doStep */
         return fmi2OK;
     }
     return fmi2Discard;
