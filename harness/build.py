@@ -185,31 +185,50 @@ def build_fmu(kind: str, urdf: str | Path, params: str | Path | None, out_dir: s
 
 
 def observer_documentation(model, identifier: str) -> str:
-    """The FMU's documentation/index.html: detection at rest and the blind zone per joint."""
+    """The FMU's documentation/index.html: detection levels as external torque, detection at rest
+    and the blind zone per joint, contact episodes."""
     from html import escape
 
     from cobot_observer_core import MomentumObserver
-    from cobot_observer_core.flags import blind_zone_at_rest
+    from cobot_observer_core.flags import as_external_torque, blind_zone_at_rest
     obs = MomentumObserver(model)
     s = model.settings
     blind = blind_zone_at_rest(obs.thresholds, obs._margin)
+    ext_th, ext_blind = as_external_torque(obs.thresholds, obs.K), as_external_torque(blind, obs.K)
     rows = "".join(f"<tr><td>{escape(j)}</td><td>{obs.thresholds[i]:.3f}</td><td>{obs._margin[i]:.3f}</td>"
-                   f"<td>{blind[i]:.3f}</td></tr>" for i, j in enumerate(model.joint_names))
+                   f"<td>{blind[i]:.3f}</td><td>{obs.K[i]:g}</td><td>{ext_th[i]:.3f}</td><td>{ext_blind[i]:.3f}</td></tr>"
+                   for i, j in enumerate(model.joint_names))
     return f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>{escape(identifier)}</title></head><body>
-<h1>{escape(identifier)}: detection at rest</h1>
+<h1>{escape(identifier)}: detection levels, detection at rest</h1>
+<p>The parameters <code>threshold</code>, <code>contact_threshold</code> and
+<code>standstill_margin</code> are levels of the residual r. In steady state r = K &tau;<sub>ext</sub>
+(eq. 13), so a level L of r is reached by an external joint torque of L / K: the columns
+"/ K" below are the external torques a user has to compare with a contact.</p>
 <p>Collision flags latch: once raised they stay raised while |r| is above the contact threshold and
-{s.hold_time:g} s after (parameter hold_time), or until the input <code>acknowledge</code>.</p>
+{s.hold_time:g} s after (parameter hold_time), or until the input <code>acknowledge</code>; a flag
+latched when the observer restarts (time went backwards) stays until acknowledged. The outputs
+<code>contact_episode[i]</code> are not latched: an episode rises with the collision flag and ends
+{s.contact_release_time:g} s (parameter contact_release_time) after |r| falls to its release level:
+the contact threshold while the joint moves, the (widened) threshold while it holds a pose
+(commanded to rest and not stalled with command inputs, resting without them), so that each touch of
+a held pose is its own episode even where friction holds the residual up after the touch.</p>
+<p>Fail-safe: <code>fault</code> and every collision flag are asserted before the first processed
+sample, for a refused step, for bad inputs (NaN, Inf, absurd), for time that is not finite or does not
+advance, and while q, qd and tau stay bit-identical for {s.stale_input_time:g} s or longer (parameter
+stale_input_time, 0 = off).</p>
 <p>With <code>command_inputs</code> true and <code>q_d</code>, <code>qd_d</code> connected, a joint's
 threshold is widened only while it is commanded to rest, not stalled, and within
 {s.standstill_command_tolerance:g} rad of its command. Without them, only after
 {s.standstill_dwell:g} s at rest without drifting more than {s.standstill_position_tolerance:g} rad.
 The widening never exceeds the model's static friction level.</p>
 <p><b>Blind zone at rest</b> (no command inputs, after the dwell): a residual up to
-threshold + widening is not flagged on a resting joint; a clamp that neither moves the joint by the
-position tolerance nor exceeds this level goes unseen. With command inputs the same holds only for a
-clamp whose servo error stays within the command tolerance.</p>
-<table border="1"><tr><th>joint</th><th>threshold [N·m]</th><th>widening at rest [N·m]</th>
-<th>blind zone at rest [N·m]</th></tr>{rows}</table>
+threshold + widening is not flagged on a resting joint, i.e. an external torque up to
+(threshold + widening) / K; a clamp that neither moves the joint by the position tolerance nor exceeds
+this level goes unseen. With command inputs the same holds only for a clamp whose servo error stays
+within the command tolerance.</p>
+<table border="1"><tr><th>joint</th><th>threshold on r [N·m]</th><th>widening at rest on r [N·m]</th>
+<th>blind zone at rest on r [N·m]</th><th>K</th><th>detection level: threshold / K, external torque [N·m]</th>
+<th>blind zone at rest / K, external torque [N·m]</th></tr>{rows}</table>
 </body></html>
 """
 

@@ -85,6 +85,14 @@ def blind_zone_at_rest(thresholds, margin) -> np.ndarray:
     return np.asarray(thresholds, dtype=float) + np.asarray(margin, dtype=float)
 
 
+def as_external_torque(level, K) -> np.ndarray:
+    """A residual level [N*m] as the external joint torque that reaches it: r -> K tau_ext in steady
+    state (eq. 13), so level / K (inf where K = 0: nothing is detected)."""
+    level, K = np.asarray(level, dtype=float), np.asarray(K, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(K > 0, level / np.where(K > 0, K, 1.0), np.inf)
+
+
 def command_rest(q, qd_d, q_d, standstill_velocity: float, tol: float) -> np.ndarray:
     """Commanded to rest at its commanded position (NaN commands: not at rest)."""
     with np.errstate(invalid="ignore"):
