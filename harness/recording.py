@@ -173,16 +173,79 @@ def observe_recording(model, rec: Recording):
 FROZEN_SECONDS, FROZEN_ROWS = 0.1, 10
 #: a time step this many times the median one is a gap
 GAP_FACTOR = 5.0
+#: [s] a median time step above this (slower than 10 Hz) is probably not seconds
+MAX_PLAUSIBLE_STEP = 0.1
+#: qd against dq/dt: joints moving faster than this [rad/s] on at least this many samples are compared;
+#: a gain outside [1/VELOCITY_GAIN, VELOCITY_GAIN] or a correlation below VELOCITY_CORRELATION is wrong
+MOVING_SPEED, MOVING_SAMPLES, VELOCITY_GAIN, VELOCITY_CORRELATION = 0.05, 20, 2.0, 0.5
 
 
 def plausibility_warnings(rec: Recording) -> list[str]:
-    """What makes a recording suspicious: degrees instead of radians, gaps, frozen samples."""
+    """What makes a recording suspicious: degrees instead of radians, units of time or velocity,
+    gaps, frozen samples."""
     return [m for _, m in plausibility_problems(rec)]
 
 
-def plausibility_problems(rec: Recording) -> list[tuple[str, str]]:
+def _moving_average(x: np.ndarray, w: int) -> np.ndarray:
+    """Column-wise mean over w consecutive rows ("valid" part)."""
+    c = np.cumsum(np.vstack([np.zeros((1,) + x.shape[1:]), x]), axis=0)
+    return (c[w:] - c[:-w]) / w
+
+
+def velocity_gains(rec: Recording) -> dict[int, tuple[float, float]]:
+    """Per moving joint (0-based), (gain, correlation) of qd against dq/dt: both signals smoothed
+    alike over >= 20 ms, gain = median |qd| / median |dq/dt| over the samples where either exceeds
+    MOVING_SPEED (a robust ratio: spikes from jumps in q do not move it)."""
+    t = rec.time
+    dt = np.diff(t)
+    if len(t) < 3 * MOVING_SAMPLES:
+        return {}
+    w = max(1, int(round(0.02 / float(np.median(dt))))) if np.median(dt) > 0 else 1
+    if len(t) - w < 3 * MOVING_SAMPLES:
+        return {}
+    ts, qs, qds = _moving_average(t[:, None], w)[:, 0], _moving_average(rec.q, w), _moving_average(rec.qd, w)
+    v = np.gradient(qs, ts, axis=0)
+    out = {}
+    for j in range(rec.n):
+        moving = (np.abs(qds[:, j]) > MOVING_SPEED) | (np.abs(v[:, j]) > MOVING_SPEED)
+        if moving.sum() < MOVING_SAMPLES:
+            continue
+        a, b = qds[moving, j], v[moving, j]
+        denominator = float(np.median(np.abs(b)))
+        gain = float(np.median(np.abs(a))) / denominator if denominator > 0 else np.inf
+        corr = float(np.corrcoef(a, b)[0, 1]) if np.std(a) > 0 and np.std(b) > 0 else 0.0
+        out[j] = (gain, corr)
+    return out
+
+
+def _units_problem(rec: Recording, rate: float | None = None) -> str | None:
+    """One message when the time or velocity units look wrong, else None."""
+    dt = np.diff(rec.time)
+    med = float(np.median(dt)) if len(dt) else 0.0
+    if rate is not None and med > 0 and not (0.8 / rate <= med <= 1.25 / rate):
+        return (f"{rec.path}: the median time step is {med:.4g} s, the stated rate {rate:g} Hz has "
+                f"{1 / rate:.4g} s; is the time in milliseconds (or the rate wrong)? The format wants seconds")
+    if med > MAX_PLAUSIBLE_STEP:
+        return (f"{rec.path}: the median time step is {med:.4g} s ({1 / med:.3g} Hz); is the time in "
+                "milliseconds? The format wants seconds")
+    bad = {j: gc for j, gc in velocity_gains(rec).items()
+           if not (1 / VELOCITY_GAIN <= gc[0] <= VELOCITY_GAIN and gc[1] >= VELOCITY_CORRELATION)}
+    if not bad:
+        return None
+    j, (gain, corr) = max(bad.items(), key=lambda item: abs(np.log(max(item[1][0], 1e-300))))
+    joints = ", ".join(f"qd[{k + 1}]" for k in sorted(bad))
+    guesses = ((1000.0, "is the time in milliseconds?"), (180 / math.pi, "is qd in deg/s while q is in rad?"),
+               (math.pi / 180, "is q in degrees while qd is in rad/s?"), (1e-3, "is the time in kiloseconds?"))
+    why = next((g for f, g in guesses if 0.8 * f <= gain <= 1.25 * f and corr >= VELOCITY_CORRELATION),
+               "is qd another signal (the motor side, another joint, a command)?")
+    return (f"{rec.path}: {joints} do(es) not match the derivative of q (qd[{j + 1}] is {gain:.3g}x dq/dt, "
+            f"correlation {corr:.2f}); {why} The format wants q in rad, qd in rad/s, time in s")
+
+
+def plausibility_problems(rec: Recording, rate: float | None = None) -> list[tuple[str, str]]:
     """(kind, message) per problem; kind "degrees" is severe enough for the fitting tools to refuse
-    the data (:func:`refuse_implausible`), "gap" and "frozen" are warnings."""
+    the data (:func:`refuse_implausible`), "units" (time in ms, deg/s, qd not dq/dt; ``rate`` [Hz]:
+    the rate the user states) is refused by ``observe --strict``, "gap" and "frozen" are warnings."""
     out = []
     qmax = float(np.max(np.abs(rec.q)))
     if qmax > 4 * math.pi:
@@ -215,6 +278,9 @@ def plausibility_problems(rec: Recording) -> list[tuple[str, str]]:
             out.append(("frozen", f"{rec.path}: q, qd and tau do not change for {lengths[i] + 1} samples "
                         f"({span:.3g} s from t={rec.time[a]:.6g} s); a frozen sensor or a logger "
                         "repeating its last value?"))
+    units = _units_problem(rec, rate)
+    if units:
+        out.append(("units", units))
     return out
 
 

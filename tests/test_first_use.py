@@ -155,13 +155,65 @@ def test_plausibility_finds_degrees_gaps_and_frozen_samples(tmp_path):
     t = np.arange(N) * 0.01
     t[200:] += 0.5                                           # a 0.5 s hole
     q = 0.3 * np.sin(np.outer(t, [1, 2]))
-    qd = np.cos(np.outer(t, [1, 2]))
+    qd = 0.3 * np.array([1, 2]) * np.cos(np.outer(t, [1, 2]))   # dq/dt (else a "units" problem)
     tau = np.sin(np.outer(t, [3, 4]))
     q[50:80], qd[50:80], tau[50:80] = q[50], qd[50], tau[50]  # 0.3 s of the same row
     write_csv(tmp_path / "gf.csv", recording_columns(t, q, qd, tau))
     kinds = dict(plausibility_problems(read_recording(tmp_path / "gf.csv")))
     assert set(kinds) == {"gap", "frozen"}, kinds
     assert "0.51 s" in kinds["gap"] and "30 samples" in kinds["frozen"]
+
+
+def _moving(path, t, q, qd):
+    write_csv(path, recording_columns(t, q, qd, np.zeros_like(q)))
+    return read_recording(path)
+
+
+def test_units_of_time_and_velocity_are_checked_against_dq_dt(tmp_path):
+    """Issue 23, Build 6: qd against dq/dt (smoothed alike), the time step against 10 Hz or the
+    stated rate: time in ms, qd in deg/s, qd from another signal each get one "units" problem."""
+    t = np.arange(3000) * 1e-3 + np.random.default_rng(0).uniform(0, 2e-4, 3000)   # 1 kHz, jittered
+    w = np.array([1.0, 2.0])
+    q, qd = 0.1 * np.sin(np.outer(t, w)), 0.1 * w * np.cos(np.outer(t, w))
+    qd_noisy = qd + np.random.default_rng(1).normal(0, 0.002, qd.shape)
+    assert plausibility_problems(_moving(tmp_path / "ok.csv", t, q, qd_noisy)) == []
+    cases = {"ms": (1000 * t, q, qd, "milliseconds"),
+             "degs": (t, q, np.degrees(qd), "deg/s"),
+             "other": (t, q, qd[:, ::-1] * [1, -1], "another signal"),
+             "qdeg": (t, np.degrees(q), qd, "q in degrees")}
+    for name, (tt, qq, vv, needle) in cases.items():
+        probs = dict(plausibility_problems(_moving(tmp_path / f"{name}.csv", tt, qq, vv)))
+        assert "units" in probs and needle in probs["units"], (name, probs)
+    # the stated rate: a 1 kHz recording said to be 100 Hz
+    probs = dict(plausibility_problems(read_recording(tmp_path / "ok.csv"), rate=100.0))
+    assert "100 Hz" in probs["units"]
+    assert plausibility_problems(read_recording(tmp_path / "ok.csv"), rate=1000.0) == []
+
+
+def test_observe_warns_once_about_units_and_strict_refuses(tmp_path, planar2r, capsys):
+    t = np.arange(2000) * 2e-3
+    w = np.array([1.0, 2.0])
+    q, qd = 0.2 * np.sin(np.outer(t, w)), 0.2 * w * np.cos(np.outer(t, w))
+    write_csv(tmp_path / "ms.csv", recording_columns(1000 * t, q, qd, np.zeros_like(q)))
+    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "ms.csv", "--out", tmp_path / "o",
+                          "--no-plot")
+    warnings = [ln for ln in err.splitlines() if "warning" in ln]
+    assert code == 0 and len(warnings) == 1 and "milliseconds" in warnings[0], err
+    code, _, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "ms.csv", "--out", tmp_path / "s",
+                        "--no-plot", "--strict")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "milliseconds" in lines[0] and "--strict" in lines[0], err
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_ur10e_push_recording_in_milliseconds_is_flagged(tmp_path):
+    """The issue's case: the push recording with time in ms passed observe silently."""
+    from conftest import shared
+    src = shared("ur10e", "recordings", "20_01_22-push_pose_1.csv")
+    rec = read_recording(src)
+    write_csv(tmp_path / "ms.csv", recording_columns(1000 * rec.time, rec.q, rec.qd, rec.tau))
+    assert [k for k, _ in plausibility_problems(rec)] == []
+    assert "units" in dict(plausibility_problems(read_recording(tmp_path / "ms.csv")))
 
 
 @pytest.mark.parametrize("tool", ["identify", "diagnose", "calibrate"])

@@ -1,4 +1,11 @@
-"""``observe``: the observer over a recording -> residual.csv, summary.json, residual.png."""
+"""``observe``: the observer over a recording -> residual.csv, summary.json, residual.png.
+
+Two kinds of events: ``events``, the runs of the latched collision flag (the safety function: it
+stays up while |r| is above the contact level, so a clamp stays one event for as long as it lasts,
+and on a joint whose friction holds the residual above the contact level after a touch it stays
+up until acknowledged), and ``contact_events``, one per contact episode (flags.py: released at the
+threshold where the arm holds a pose), i.e. one per touch of an arm at rest.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -6,12 +13,15 @@ import numpy as np
 from cobot_observer_core import ArmModel, load_model
 from cobot_observer_core.observer import ObserverResult
 
+from ..errors import UserError
 from ..outputs import staged_output, write_json
-from ..recording import observe_recording, read_recording, warn, write_csv
+from ..recording import (RecordingError, observe_recording, plausibility_problems, read_recording, warn,
+                         write_csv)
 
 
 def collision_events(t: np.ndarray, flags: np.ndarray, r: np.ndarray, joint_names: list[str]) -> list[dict]:
-    """Contiguous runs of any-joint collision: start, end, joints flagged, peak |r|."""
+    """Contiguous runs of any joint's flag (collision or contact episode): start, end, joints
+    flagged, peak |r|."""
     anyf = flags.any(axis=1)
     events = []
     k, N = 0, len(t)
@@ -41,6 +51,7 @@ def summarize(model: ArmModel, res: ObserverResult) -> dict:
                              "threshold": float(model.settings.thresholds[i])}
                       for i, name in enumerate(model.joint_names)},
         "events": collision_events(res.time, res.collision, r, model.joint_names),
+        "contact_events": collision_events(res.time, res.episode, r, model.joint_names),
         "samples": int(len(res.time)),
         "duration": float(res.time[-1] - res.time[0]),
         "settings": {"K_r": model.settings.K_r, "K": model.settings.K,
@@ -57,7 +68,24 @@ def residual_columns(res: ObserverResult, n: int) -> dict[str, np.ndarray]:
     for i in range(n):
         cols[f"collision[{i + 1}]"] = res.collision[:, i].astype(float)
     cols["collision"] = res.collision_any.astype(float)
+    for i in range(n):
+        cols[f"contact_episode[{i + 1}]"] = res.episode[:, i].astype(float)
+    cols["contact_episode"] = res.episode_any.astype(float)
     return cols
+
+
+def detection_levels(model: ArmModel) -> dict:
+    """Per joint the levels a contact must reach, as the residual level and as external torque
+    (r -> K tau_ext: level / K): the threshold while moving and the blind zone at rest."""
+    from cobot_observer_core import MomentumObserver
+    from cobot_observer_core.flags import as_external_torque, blind_zone_at_rest
+    o = MomentumObserver(model)
+    blind = blind_zone_at_rest(o.thresholds, o._margin)
+    ext_th, ext_blind = as_external_torque(o.thresholds, o.K), as_external_torque(blind, o.K)
+    return {name: {"threshold_external_torque": float(ext_th[i]), "blind_zone_at_rest_external_torque":
+                   float(ext_blind[i]), "threshold_residual": float(o.thresholds[i]),
+                   "blind_zone_at_rest_residual": float(blind[i]), "K": float(o.K[i])}
+            for i, name in enumerate(model.joint_names)}
 
 
 NEXT_COMMANDS = ("cobot-observer identify (friction from free-motion recordings), cobot-observer diagnose "
@@ -79,20 +107,30 @@ def model_advice(model: ArmModel) -> str | None:
     return f"note: this model has {' and '.join(issues)}; next: {NEXT_COMMANDS}"
 
 
-def observe(urdf, params, recording, out_dir, plot: bool = True) -> dict:
+def observe(urdf, params, recording, out_dir, plot: bool = True, strict: bool = False,
+            rate: float | None = None) -> dict:
+    """``strict``: refuse a recording whose units look wrong (RecordingError) instead of warning;
+    ``rate`` [Hz]: the sample rate the user states, checked against the time stamps."""
+    if rate is not None and not (np.isfinite(rate) and rate > 0):
+        raise UserError(f"--rate must be a sample rate > 0 Hz, got {rate}")
     model = load_model(urdf, params)
     rec = read_recording(recording, model.n)
-    warn(rec.warnings)
+    problems = plausibility_problems(rec, rate)
+    if strict:
+        for kind, msg in problems:
+            if kind in ("units", "degrees"):
+                raise RecordingError(f"{msg} (observe --strict refuses it)")
+    warn([m for _, m in problems])
     res = observe_recording(model, rec)
     summary = summarize(model, res)
     summary["recording"] = str(recording)
     summary["advice"] = model_advice(model)
     summary["command_inputs"] = rec.command is not None     # q_d/qd_d decide where joints rest
-    summary["fault_samples"] = int(np.count_nonzero(res.fault))   # time not advancing (flags asserted)
-    from cobot_observer_core import MomentumObserver
-    from cobot_observer_core.flags import blind_zone_at_rest
-    o = MomentumObserver(model)
-    summary["blind_zone_at_rest"] = dict(zip(model.joint_names, blind_zone_at_rest(o.thresholds, o._margin).tolist()))
+    summary["fault_samples"] = int(np.count_nonzero(res.fault))   # time not advancing, stale (flags asserted)
+    levels = detection_levels(model)
+    summary["detection_levels"] = levels
+    # external torque [N*m] a resting joint carries unflagged (threshold + widening) / K
+    summary["blind_zone_at_rest"] = {j: v["blind_zone_at_rest_external_torque"] for j, v in levels.items()}
     with staged_output(out_dir) as stage:
         write_csv(stage / "residual.csv", residual_columns(res, model.n))
         write_json(stage / "summary.json", summary)
