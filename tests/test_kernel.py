@@ -47,7 +47,7 @@ def _signals(t, n, seed):
 def _run_both(lib, m, t, q, qd, tau):
     o = MomentumObserver(m)
     ref = [(o.step(t[k], q[k], qd[k], tau[k]).copy(), o.collision.copy(), o.contact.copy(),
-            o.tau_f.copy(), o.contact_link, o.force.copy()) for k in range(len(t))]
+            o.tau_f.copy(), o.contact_link, o.force.copy(), o.episode.copy()) for k in range(len(t))]
     cs = kernel.CompiledStep(lib, MomentumObserver(m))
     io = cs.io
     got = []
@@ -55,7 +55,7 @@ def _run_both(lib, m, t, q, qd, tau):
         io.inputs[:] = np.concatenate([q[k], qd[k], tau[k]])
         assert cs.step(t[k]) == kernel.OK
         got.append((io.r.copy(), io.collision.copy(), io.contact.copy(), io.tau_f.copy(), int(io.link[0]),
-                    io.F.copy()))
+                    io.F.copy(), io.episode.copy()))
     return ref, got, o, cs
 
 
@@ -73,7 +73,7 @@ def test_compiled_step_equals_numpy_step(lib, ur10e_urdf, friction_velocity, tim
     r_ref, r_got = np.array([x[0] for x in ref]), np.array([x[0] for x in got])
     assert np.abs(r_ref).max() > 50.0                         # not a trivial comparison
     np.testing.assert_allclose(r_got, r_ref, rtol=0, atol=1e-10)
-    for i in (1, 2):                                         # flags, where |r| is not at a threshold
+    for i in (1, 2, 6):                                      # flags, where |r| is not at a threshold
         a, b = np.array([x[i] for x in ref]), np.array([x[i] for x in got])
         assert (a != b).sum() <= 2 and a.sum() > 100 and (~a).sum() > 100
     np.testing.assert_allclose(np.array([x[3] for x in got]), np.array([x[3] for x in ref]),
@@ -159,6 +159,44 @@ def test_time_faults_streaming_offline_and_compiled_agree(lib, ur10e_urdf):
     assert list(np.flatnonzero(off.fault)) == [100, 301]
     assert not off.collision[302:340].any()               # restarted cleanly, no contact yet
     assert off.collision[500:].all()                      # the 20 N·m step after the restart is seen
+
+
+def test_restart_stale_inputs_and_episodes_numpy_compiled_offline_agree(lib):
+    """Issue 23: a contact relaxing from 12 to 6 N·m (threshold 7, contact level 3.5) stays latched
+    through a 2 ms backwards time stamp; 0.8 s of frozen inputs fault from stale_input_time 0.3 s on;
+    a NaN time is one fault. The numpy step, the kernel and the offline path agree on every sample."""
+    from cobot_observer.build import model_files
+    m = load_model(*model_files("cobot6r"))
+    m.settings.stale_input_time = 0.3
+    N = 3000
+    t = np.arange(N) * 0.002
+    phase = t[:, None] + np.arange(m.n)
+    q, qd = 0.3 + 0.4 * np.sin(phase), 0.4 * np.cos(phase)
+    tau = np.array([m.dynamics.gravity(x) for x in q]) + m.friction_torque(q, qd)
+    tau += np.random.default_rng(2).normal(0, 0.05, tau.shape)
+    tau[1000:2500, 0] += 12.0
+    tau[1700:2500, 0] -= 6.0
+    t[1800] = t[1799] - 0.002                              # one time stamp backwards
+    q[2600:], qd[2600:], tau[2600:] = q[2600], qd[2600], tau[2600]     # frozen from 5.2 s
+    off = run_offline(m, t, q, qd, tau)
+    o, cs = MomentumObserver(m), kernel.CompiledStep(lib, MomentumObserver(m))
+    fault_np, fault_c = [], []
+    for k in range(N):
+        o.step(t[k], q[k], qd[k], tau[k])
+        cs.io.inputs[:] = np.concatenate([q[k], qd[k], tau[k]])
+        st = cs.step(t[k])
+        fault_np.append(o.fault)
+        fault_c.append(st in (kernel.TIME_FAULT, kernel.STALE))
+        if not o.fault:
+            np.testing.assert_allclose(cs.io.r, o.r, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(off.r[k], o.r, rtol=0, atol=1e-10)
+            assert np.array_equal(cs.io.collision, o.collision) and np.array_equal(off.collision[k], o.collision)
+            assert np.array_equal(cs.io.episode, o.episode) and np.array_equal(off.episode[k], o.episode)
+    assert fault_np == fault_c == off.fault.tolist()
+    assert np.flatnonzero(off.fault).tolist() == [1800] + list(range(2750, N))
+    assert off.collision[1100:2500, 0].all()                # latched through the restart at 1800
+    cs.io.inputs[:] = np.concatenate([q[0], qd[0], tau[0]])
+    assert cs.step(float("nan")) == kernel.TIME_FAULT and o.time_check(float("nan"), cs.io.inputs)
 
 
 def test_unsupported_models_and_foreign_libraries_are_refused(lib, ur10e_urdf, tmp_path):

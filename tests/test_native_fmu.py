@@ -192,7 +192,8 @@ class Driver:
         self.ivr = I.vrs("q") + I.vrs("qd") + I.vrs("tau")
         self.rvr = I.vrs("r") + I.vrs("tau_f") + I.vrs("F_est")
         arr = lambda b: [I.vars[f"{b}[{i}]"].valueReference for i in range(1, len(I.vrs("q")) + 1)]  # noqa: E731
-        self.bvr = arr("collision") + arr("contact") + I.vrs("collision") + I.vrs("contact") + I.vrs("fault")
+        self.bvr = (arr("collision") + arr("contact") + I.vrs("collision") + I.vrs("contact")
+                    + arr("contact_episode") + I.vrs("contact_episode") + I.vrs("fault"))   # fault last
         self.lvr = I.vrs("contact_link")
         self.rows = []
 
