@@ -147,9 +147,15 @@ def _cmd_calibrate(a) -> int:
         save_params(new, out)
 
     th, ssm = cal.thresholds, cal.standstill_margin
-    print("joint: threshold moving / at rest [N·m]")
+    from cobot_observer_core.flags import as_external_torque
+    from cobot_observer_core.params import per_joint
+    K = per_joint(new.observer["K"], list(cal.joints), "K")
+    # r -> K tau_ext: the external torque that reaches a residual level is level / K
+    ext_moving, ext_rest = as_external_torque(th, K), as_external_torque(th + ssm, K)
+    print("joint: threshold moving / at rest on the residual [N·m]; as external torque (/ K) [N·m]")
     for j, name in enumerate(cal.joints):
-        print(f"  {name}: {th[j]:.3f} / {th[j] + ssm[j]:.3f} (standstill_margin {ssm[j]:.3f}; "
+        print(f"  {name}: {th[j]:.3f} / {th[j] + ssm[j]:.3f}; external torque {ext_moving[j]:.3f} / "
+              f"{ext_rest[j]:.3f} (standstill_margin {ssm[j]:.3f}; "
               f"peak |r| moving {cal.peak_moving[j]:.3f}, at rest {cal.peak_rest[j]:.3f})")
     for w in cal.warnings:
         print(f"cobot-observer: warning: {w}", file=sys.stderr)
