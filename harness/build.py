@@ -196,7 +196,8 @@ def observer_documentation(model, identifier: str) -> str:
     blind = blind_zone_at_rest(obs.thresholds, obs._margin)
     ext_th, ext_blind = as_external_torque(obs.thresholds, obs.K), as_external_torque(blind, obs.K)
     rows = "".join(f"<tr><td>{escape(j)}</td><td>{obs.thresholds[i]:.3f}</td><td>{obs._margin[i]:.3f}</td>"
-                   f"<td>{blind[i]:.3f}</td><td>{obs.K[i]:g}</td><td>{ext_th[i]:.3f}</td><td>{ext_blind[i]:.3f}</td></tr>"
+                   f"<td>{blind[i]:.3f}</td><td>{obs.K[i]:g}</td><td>{ext_th[i]:.3f}</td>"
+                   f"<td>{ext_blind[i]:.3f}</td></tr>"
                    for i, j in enumerate(model.joint_names))
     return f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>{escape(identifier)}</title></head><body>
 <h1>{escape(identifier)}: detection levels, detection at rest</h1>

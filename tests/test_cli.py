@@ -33,7 +33,8 @@ def test_observe_writes_outputs(tmp_path, planar2r, capsys):
     assert set(s["per_joint"]["j1"]) >= {"rmse", "max_abs"}
     assert isinstance(s["events"], list)
     head = (out / "residual.csv").read_text().splitlines()[0]
-    assert head == "time,r[1],r[2],collision[1],collision[2],collision,contact_episode[1],contact_episode[2],contact_episode"
+    assert head == ("time,r[1],r[2],collision[1],collision[2],collision,"
+                    "contact_episode[1],contact_episode[2],contact_episode")
     assert (out / "residual.png").stat().st_size > 1000
 
 

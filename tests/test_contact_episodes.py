@@ -198,7 +198,8 @@ def test_blind_zone_at_rest_is_the_stated_external_torque():
             "shoulder_link", point, -J1 / np.linalg.norm(J1), q0=q0, friction=False)
         steady = t > 1.6
         # the plant's truth (the arm yields a little: the lever changes by < 1e-4)
-        assert np.abs(np.abs(tau_ext[steady, 0]) / tau1 - 1).max() < 1e-4 and np.abs(tau_ext[steady, 1:]).max() < 1e-9
+        assert np.abs(np.abs(tau_ext[steady, 0]) / tau1 - 1).max() < 1e-4
+        assert np.abs(tau_ext[steady, 1:]).max() < 1e-9
         res = run_offline(obs, t, q, qd, tau, q_d=q_d, qd_d=qd_d)
         # at rest: widened (by the margin times a weight just below 1: the measured qd is noisy)
         assert o._margin[0] >= res.widening[steady, 0].min() > 0.97 * o._margin[0]

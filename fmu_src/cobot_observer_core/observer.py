@@ -224,8 +224,8 @@ class MomentumObserver:
     def stale_check(self, t: float, inputs: np.ndarray) -> str:
         """"" unless the inputs have been bit-identical since ``stale_input_time`` s or longer
         (0 = no check): a frozen sensor or master, whose samples cannot show a contact."""
-        if (self.stale_time > 0 and self._changed_at is not None and t - self._changed_at >= self.stale_time - TIME_EPS
-                and np.array_equal(inputs, self._last_inputs)):
+        if (self.stale_time > 0 and self._changed_at is not None
+                and t - self._changed_at >= self.stale_time - TIME_EPS and np.array_equal(inputs, self._last_inputs)):
             return stale_reason(t, self._changed_at, self.stale_time)
         return ""
 

@@ -199,7 +199,6 @@ class ObserverFmu:
         self.resources = Path(resources)
         self.kernel: kernel.CompiledStep | None = None
         self._kernel_wanted: bool | None = None          # compiled_kernel when the step was set up
-        self._first_param = self.K_r.start
         self.vel_limit = ABSURD_FACTOR * m.velocity_limit
         self.eff_limit = ABSURD_FACTOR * m.effort_limit
         self._in = slice(self.q.start, self.tau.stop)          # q, qd, tau are consecutive

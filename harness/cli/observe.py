@@ -32,6 +32,6 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="the recording's sample rate: its median time step must be 1/HZ (within 25 %%)")
     p.add_argument("--strict", action="store_true",
-                   help="refuse a recording whose units look wrong (time in ms, deg/s, qd not the derivative of q) "
-                        "instead of warning")
+                   help="refuse a recording whose units look wrong (time in ms, deg/s, qd not the "
+                        "derivative of q) instead of warning")
     p.set_defaults(func=_cmd_observe)
