@@ -192,7 +192,8 @@ class Driver:
         self.ivr = I.vrs("q") + I.vrs("qd") + I.vrs("tau")
         self.rvr = I.vrs("r") + I.vrs("tau_f") + I.vrs("F_est")
         arr = lambda b: [I.vars[f"{b}[{i}]"].valueReference for i in range(1, len(I.vrs("q")) + 1)]  # noqa: E731
-        self.bvr = arr("collision") + arr("contact") + I.vrs("collision") + I.vrs("contact") + I.vrs("fault")
+        self.bvr = (arr("collision") + arr("contact") + I.vrs("collision") + I.vrs("contact")
+                    + arr("contact_episode") + I.vrs("contact_episode") + I.vrs("fault"))   # fault last
         self.lvr = I.vrs("contact_link")
         self.rows = []
 
@@ -465,11 +466,11 @@ def test_errors_are_fmi2error_and_the_instance_stays_usable(cobot):
             I.fmu.doStep(0.0, h)
         assert exc.value.status == 3
     assert "step size must be > 0" in I.messages(3)
-    I.fmu.setReal(I.vrs("hold_time"), [-2.0])                           # tunable, invalid
-    with pytest.raises(FMICallException):
-        I.fmu.doStep(0.0, 1e-3)
-    I.fmu.setReal(I.vrs("hold_time"), [0.5])
-    I.fmu.doStep(0.0, 1e-3)                                               # usable again
+    with pytest.raises(FMICallException) as exc:                         # tunable, invalid: refused
+        I.fmu.setReal(I.vrs("hold_time"), [-2.0])
+    assert exc.value.status == 3 and "hold_time = -2 is invalid" in I.messages(3)
+    assert I.fmu.getReal(I.vrs("hold_time")) == [0.5]                      # the value in use
+    I.fmu.doStep(0.0, 1e-3)                                               # usable
     for name in ("filter_tau", "K"):
         with pytest.raises(FMICallException) as exc:
             I.fmu.setReal(I.vrs(name), [0.0] * len(I.vrs(name)))
