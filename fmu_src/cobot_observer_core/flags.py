@@ -146,8 +146,13 @@ class FlagState:
 
     def update(self, s: FlagSettings, t: float, r, qf, qdf, q, command=None, acknowledge: bool = False):
         """(collision, contact, episode) for the residual r of the sample at time t."""
-        a = np.abs(r)
         ok, hold = self.rest_ok(s, t, qf, qdf, q, command)
+        return self.flags(s, t, r, ok, hold, qdf, acknowledge)
+
+    def flags(self, s: FlagSettings, t: float, r, ok, hold, qdf, acknowledge: bool = False):
+        """:meth:`update` after :meth:`rest_ok` gave (ok, hold) for this sample (the rest bias,
+        rest_bias.py, takes its part in between)."""
+        a = np.abs(r)
         if s.widens:
             w = standstill_weight(qdf, s.standstill_velocity)
             w *= s.margin

@@ -140,6 +140,8 @@ class ObserverSettings:
     kalman_torque_noise: np.ndarray | None = None      # [N*m] per joint (observer_kalman.py)
     kalman_momentum_noise: np.ndarray | None = None    # [N*m*s]
     kalman_disturbance_intensity: np.ndarray | None = None  # [N^2*m^2/s]
+    rest_bias_time: float = 0.0       # [s] rest bias (rest_bias.py); 0 = off
+    rest_bias_limit: np.ndarray | None = None   # [N*m] per joint, the most the rest bias absorbs
 
 
 @dataclass
@@ -313,6 +315,9 @@ def load_model(urdf_path: str | Path, params: Params | str | Path | None = None)
         contact_release_time=float(obs["contact_release_time"]),
         stale_input_time=float(obs["stale_input_time"]),
         tcp_frame=obs["tcp_frame"], force_estimate=bool(obs["force_estimate"]), type=str(obs["type"]),
+        rest_bias_time=float(obs["rest_bias_time"]),
+        rest_bias_limit=(th.copy() if obs["rest_bias_limit"] is None
+                         else np.array(per_joint(obs["rest_bias_limit"], names, "rest_bias_limit"))),
         **{k: np.array(per_joint(obs[k], names, k)) for k in KALMAN_KEYS})
     lim = [urdf_joints.get(nm) for nm in names]
     arm = ArmModel(

@@ -47,6 +47,7 @@ than the faulty one; flags latched then stay raised until acknowledged. Contact 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,7 @@ from .flags import TIME_EPS, FlagSettings, FlagState, standstill_weight
 from .filters import DelayLine, LowPass, foh_coefficients, same_step
 from .model import ArmModel
 from .observer_kalman import KalmanState, kalman_step
+from .rest_bias import RestBias
 
 
 @dataclass
@@ -80,6 +82,8 @@ class ObserverResult:
     widening: np.ndarray | None = None  # (N, n) standstill widening applied [N*m]
     rest_weight: np.ndarray | None = None  # (N, n) widening weight 0..1 where at rest (flags.py)
     episode: np.ndarray | None = None      # (N, n) bool: contact episodes (not latching, flags.py)
+    bias: np.ndarray | None = None         # (N, n) rest bias taken out of r [N*m] (rest_bias.py), None = off
+    bias_state: RestBias | None = None     # the rest bias state after the last sample (kept across a restart)
 
     @property
     def episode_any(self) -> np.ndarray | None:
@@ -123,6 +127,8 @@ class MomentumObserver:
         self.hold_time = s.hold_time
         self.release_time = s.contact_release_time
         self.stale_time = s.stale_input_time
+        self.rest_bias_time = s.rest_bias_time          # rest_bias.py; 0 = off
+        self.rest_bias_limit = s.rest_bias_limit.copy()
         self.static_level = model.static_friction_level()
         self.standstill_margin = s.standstill_margin
         self.force_estimator = (ForceEstimator(self.dynamics, s.tcp_frame) if s.force_estimate else None)
@@ -135,6 +141,7 @@ class MomentumObserver:
         self._delay = DelayLine(np.tile(model.time_delay, 2)) if np.any(model.time_delay) else None
         self._u = np.zeros(3 * self.n)
         self.flag_state = FlagState(self.n)
+        self.rest_bias = RestBias(self.n)
         self.reset()
 
     def set_filter_tau(self, tau: float) -> None:
@@ -167,8 +174,10 @@ class MomentumObserver:
         self.fault_reason = ""
         if keep_latch:
             self.flag_state.restart()
+            self.rest_bias.restart()
         else:
             self.flag_state.reset()
+            self.rest_bias.reset()
         self.collision = self.flag_state.held.copy()
         self._last_inputs: np.ndarray | None = None
         self._changed_at: float | None = None       # first sample of the current identical inputs
@@ -280,6 +289,8 @@ class MomentumObserver:
             net = y[2 * n:] - self.tau_f
         p, b = self.dynamics.observer_terms(qf, qdf)
         beta = net + b
+        if self.t_prev is None and self.rest_bias_time > 0:
+            self.r_prime = -beta            # rest bias: the arm taken at rest at its first sample
         if self.type == "kalman":
             if self.t_prev is None:
                 self.kalman.start(p, self.kalman_momentum_noise)
@@ -304,7 +315,7 @@ class MomentumObserver:
         self.r = self.K * self.r_prime
         self.q_filtered = qf.copy()
         command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
-        self._flags(t, qdf, q_raw, command, acknowledge)
+        self._flags(t, h, qdf, q_raw, command, acknowledge)
         if self.force_estimator is not None:
             # F_hat is evaluated while a contact is flagged, 0 otherwise (it only means
             # something then, and it keeps the contact-free step cheap)
@@ -327,10 +338,18 @@ class MomentumObserver:
         """1 at rest, 0 above standstill_velocity, linear in between (threshold widening)."""
         return standstill_weight(qd, self.standstill_velocity)
 
-    def _flags(self, t, qdf, q, command=None, acknowledge=False) -> None:
+    def _flags(self, t, h, qdf, q, command=None, acknowledge=False) -> None:
+        """Flags of self.r = K r'; with the rest bias on, self.r becomes r - b (rest_bias.py)."""
         self.qd_filtered = qdf.copy()
-        self.collision, self.contact, self.episode = self.flag_state.update(
-            self.flag_settings(), t, self.r, self.q_filtered, qdf, q, command, acknowledge)
+        fs, s = self.flag_state, self.flag_settings()
+        ok, hold = fs.rest_ok(s, t, self.q_filtered, qdf, q, command)
+        r = self.r
+        if self.rest_bias_time > 0:
+            self.r = self.rest_bias.residual(r, hold, fs.held, fs.episode, self.rest_bias_limit)
+        self.collision, self.contact, self.episode = fs.flags(s, t, self.r, ok, hold, qdf, acknowledge)
+        if self.rest_bias_time > 0:
+            self.rest_bias.update(r, self.r, h, hold, self.episode, self.contact_thresholds,
+                                  self.rest_bias_time, self.release_time, self.rest_bias_limit)
         self.contact_link = contact_link_index(self.contact)
 
     # -- state for FMU get/set state ------------------------------------------------
@@ -346,6 +365,8 @@ class MomentumObserver:
                 "standstill_margin": self.standstill_margin.tolist(),
                 "timing": [self.position_tolerance, self.command_tolerance, self.dwell, self.hold_time,
                            self.release_time, self.stale_time],
+                "rest_bias_time": self.rest_bias_time, "rest_bias_limit": self.rest_bias_limit.tolist(),
+                "rest_bias": self.rest_bias.get_state(), "r": self.r.tolist(),
                 "qd_filtered": self.qd_filtered.tolist(), "q_filtered": self.q_filtered.tolist(),
                 "force": self.force.tolist(), "collision": self.collision.tolist(),
                 "contact": self.contact.tolist(), "episode": self.episode.tolist(),
@@ -369,7 +390,13 @@ class MomentumObserver:
                 raise ValueError(f"observer state {key} has shape {v.shape}, expected ({size},)")
             return v
         checked = {k: vec(k) for k in ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin",
-                                       "p_prev", "beta_prev", "r_prime", "tau_f", "q_filtered", "qd_filtered")}
+                                       "p_prev", "beta_prev", "r_prime", "tau_f", "q_filtered", "qd_filtered",
+                                       "rest_bias_limit", "r")}
+        rest_bias_time = float(s["rest_bias_time"])
+        if not (math.isfinite(rest_bias_time) and rest_bias_time >= 0) or np.any(checked["rest_bias_limit"] < 0):
+            raise ValueError("observer state: rest_bias_time / rest_bias_limit out of range")
+        bias = RestBias(n)
+        bias.set_state(s["rest_bias"])
         checked["force"] = vec("force", 3)
         for k in ("y", "u_prev"):
             vec(k, 3 * n, s["filter"])
@@ -407,7 +434,9 @@ class MomentumObserver:
         self.type = s["type"]
         self.kalman = kalman
         self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_intensity = ksettings
-        self.r = self.K * self.r_prime
+        self.rest_bias_time, self.rest_bias_limit = rest_bias_time, checked["rest_bias_limit"]
+        self.rest_bias = bias
+        self.r = checked["r"]          # the flagged residual of the last sample (r - b with the rest bias)
         self._h = None
         if s.get("h") is not None:      # the exact coefficients in use when the state was taken
             h = s["h"]

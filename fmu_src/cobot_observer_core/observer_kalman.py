@@ -77,12 +77,15 @@ def kalman_step(st: KalmanState, d: np.ndarray, h: float, z, beta_prev, beta,
     return d_new
 
 
-def kalman_offline(t, p, beta, sigma_tau, sigma_p, q_d) -> np.ndarray:
-    """d_hat over a recording (N, n): :func:`kalman_step` per sample from a fresh start."""
+def kalman_offline(t, p, beta, sigma_tau, sigma_p, q_d, d0=None) -> np.ndarray:
+    """d_hat over a recording (N, n): :func:`kalman_step` per sample from a fresh start (the
+    disturbance estimate starting at ``d0``, default 0)."""
     N, n = p.shape
     st = KalmanState(n)
     st.start(p[0], sigma_p)
     out = np.zeros((N, n))
+    if d0 is not None:
+        out[0] = d0
     d = out[0]
     for k in range(1, N):
         d = kalman_step(st, d, float(t[k] - t[k - 1]), p[k], beta[k - 1], beta[k], sigma_tau, sigma_p, q_d)

@@ -16,10 +16,11 @@ from scipy.signal import lfilter
 from .contact import contact_link_index
 from .errors import InputError
 from .filters import delay_offline, foh_coefficients, lowpass_offline, uniform_steps
-from .flags import TIME_EPS, offline_flags
+from .flags import TIME_EPS, FlagState, offline_flags, standstill_weight
 from .model import ArmModel
 from .observer import MomentumObserver, ObserverResult
 from .observer_kalman import kalman_offline
+from .rest_bias import RestBias
 
 
 def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
@@ -121,17 +122,19 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     if np.all(np.diff(t) > 0) and not stale_rows(t, inputs, stale_time).any():
         return _run_segment(model, t, q, qd, tau, filter_tau, command, t[0])   # one stretch
     segs, faults, _repeats = time_segments(t, inputs, stale_time)
-    parts, latched = [], None
+    parts, latched, bias = [], None, None
     for ix in segs:
         parts.append(_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
-                                  None if command is None else (command[0][ix], command[1][ix]), t[0], latched))
+                                  None if command is None else (command[0][ix], command[1][ix]), t[0], latched,
+                                  bias))
         latched = parts[-1].collision[-1]     # held when the next restart comes
+        bias = parts[-1].bias_state           # the rest bias is kept across a restart
     N = len(t)
     first = parts[0]
     out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
                                                                dtype=getattr(first, f).dtype))
            for f in ("r", "collision", "collision_any", "contact", "tau_f", "qd_filtered", "threshold",
-                     "contact_link", "force", "fault", "widening", "rest_weight", "episode")}
+                     "contact_link", "force", "fault", "widening", "rest_weight", "episode", "bias")}
     written = np.zeros(N, bool)
     for ix, res in zip(segs, parts):
         for f, arr in out.items():
@@ -152,10 +155,10 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
 
 
 def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float,
-                 latched=None) -> ObserverResult:
+                 latched=None, bias: RestBias | None = None) -> ObserverResult:
     """One stretch of strictly increasing time from a fresh observer (``t_origin``: the recording's
     first time, friction_drift's t = 0, as the streaming observer keeps it across a restart;
-    ``latched``: the flags held when it restarted)."""
+    ``latched``: the flags held when it restarted; ``bias``: the rest bias state then)."""
     obs = MomentumObserver(model)
     if filter_tau is not None:
         obs.set_filter_tau(filter_tau)
@@ -178,9 +181,11 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
     p, beta = obs.dynamics.observer_terms_batch(qf, qdf)
     beta += net
     r_prime = np.zeros((N, n))
+    on_bias = obs.rest_bias_time > 0
+    r0 = -beta[0] if on_bias else None       # rest bias: the arm taken at rest at its first sample
     if obs.type == "kalman":
         r_prime = kalman_offline(t, p, beta, obs.kalman_torque_noise, obs.kalman_momentum_noise,
-                                 obs.kalman_disturbance_intensity)
+                                 obs.kalman_disturbance_intensity, r0)
     elif N > 1:
         h = np.diff(t)
         if uniform_steps(h):
@@ -189,14 +194,25 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
             drive[1:] = ((1.0 - e) * (np.diff(p, axis=0) / h[0] - beta[:-1])
                          - g * np.diff(beta, axis=0))
             for j in range(n):
-                r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
+                if r0 is None:
+                    r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
+                else:                        # zi = r'_0 makes y_0 = r'_0 (drive_0 = 0)
+                    r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j], zi=[r0[j]])[0]
         else:
+            if r0 is not None:
+                r_prime[0] = r0
             for k in range(1, N):
                 e, g = foh_coefficients(h[k - 1], obs.K_r)
                 r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
                               - g * (beta[k] - beta[k - 1]))
     r = r_prime * obs.K
-    col, con, widen, rest_w, episode = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command, latched)
+    b = None
+    if on_bias:
+        col, con, widen, rest_w, episode, r, b, bias = flags_with_rest_bias(obs, t, r, qf, qdf, q_raw, command,
+                                                                           latched, bias)
+    else:
+        col, con, widen, rest_w, episode = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command,
+                                                         latched)
     force = None
     link = contact_link_index(con)
     if obs.force_estimator is not None:
@@ -204,4 +220,34 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
         for k in np.flatnonzero(link):
             force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
     return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
-                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w, episode)
+                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w, episode, b, bias)
+
+
+def flags_with_rest_bias(obs: MomentumObserver, t, r_raw, qf, qdf, q, command, latched, bias):
+    """The flags with the rest bias (rest_bias.py): sample by sample, as the streaming observer
+    (the bias depends on the flags before it). Returns (collision, contact, widening, rest weight,
+    episode, r - b, b, the bias state at the end)."""
+    N, n = r_raw.shape
+    s = obs.flag_settings()
+    fs = FlagState(n)
+    if latched is not None:                  # a restart: flags latched then stay (FlagState.restart)
+        fs.held = np.asarray(latched, bool).copy()
+        fs.restart()
+    if bias is None:
+        bias = RestBias(n)
+    else:
+        bias.restart()
+    out = {k: np.zeros((N, n), bool) for k in ("col", "con", "ep")}
+    widen, w, e, b = (np.zeros((N, n)) for _ in range(4))
+    for k in range(N):
+        cmd = None if command is None else (command[0][k], command[1][k])
+        ok, hold = fs.rest_ok(s, t[k], qf[k], qdf[k], q[k], cmd)
+        e[k] = bias.residual(r_raw[k], hold, fs.held, fs.episode, obs.rest_bias_limit)
+        b[k] = bias.bias
+        out["col"][k], out["con"][k], out["ep"][k] = fs.flags(s, t[k], e[k], ok, hold, qdf[k])
+        widen[k] = fs.widen
+        if s.standstill_velocity > 0:
+            w[k] = np.where(ok, standstill_weight(qdf[k], s.standstill_velocity), 0.0)
+        bias.update(r_raw[k], e[k], t[k] - t[k - 1] if k else 0.0, hold, out["ep"][k], obs.contact_thresholds,
+                    obs.rest_bias_time, obs.release_time, obs.rest_bias_limit)
+    return out["col"], out["con"], widen, w, out["ep"], e, b, bias

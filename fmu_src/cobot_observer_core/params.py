@@ -59,6 +59,9 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
     "contact_release_time": 0.05,  # [s] a contact episode ends this long after |r| <= its release level
     "stale_input_time": 1.0,      # [s] q, qd, tau bit-identical this long while time advances: a fault
                                   # (a frozen sensor or master); 0 = no check
+    "rest_bias_time": 0.0,        # [s] rest bias (rest_bias.py): time constant of the residual's rest
+                                  # level while a joint holds a pose; 0 = off
+    "rest_bias_limit": None,      # [N*m] per joint: the most the rest bias absorbs; None = the thresholds
     "tcp_frame": None,            # frame for the contact-force estimate; None = last frame of the URDF
     "force_estimate": True,       # compute F_hat = (J_v^T)^+ r at tcp_frame
     # Kalman observer only (observer_kalman.py), per joint:
@@ -67,7 +70,8 @@ OBSERVER_DEFAULTS: dict[str, Any] = {
     "kalman_disturbance_intensity": 1e4,  # [N^2*m^2/s] random-walk intensity of the disturbance
 }
 KALMAN_KEYS = ("kalman_torque_noise", "kalman_momentum_noise", "kalman_disturbance_intensity")
-PER_JOINT = ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin") + KALMAN_KEYS
+PER_JOINT = ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin",
+             "rest_bias_limit") + KALMAN_KEYS
 
 
 @dataclass
@@ -172,7 +176,8 @@ def validate_observer(obs: Any, where: str) -> dict:
     out.update(copy.deepcopy(dict(obs)))
     for key in PER_JOINT:
         v = out[key]
-        if (key == "contact_thresholds" and v is None) or (key == "standstill_margin" and v == "auto"):
+        if (key in ("contact_thresholds", "rest_bias_limit") and v is None) or (key == "standstill_margin"
+                                                                             and v == "auto"):
             continue
         vals = v.values() if isinstance(v, Mapping) else (v if isinstance(v, list) else [v])
         for x in vals:
@@ -184,7 +189,7 @@ def validate_observer(obs: Any, where: str) -> dict:
                 raise ModelError(f"{where}: '{key}' must be >= 0, got {x}")
     for key in ("filter_tau", "zero_velocity_band", "standstill_velocity", "standstill_position_tolerance",
                 "standstill_command_tolerance", "standstill_dwell", "hold_time", "contact_release_time",
-                "stale_input_time"):
+                "stale_input_time", "rest_bias_time"):
         x = out[key]
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
             raise ModelError(f"{where}: '{key}' must be a number >= 0, got {x!r}")

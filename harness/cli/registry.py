@@ -6,7 +6,7 @@ from __future__ import annotations
 import importlib
 
 COMMAND_MODULES = ("build", "observe", "cosim", "identify", "diagnose", "collision_force", "bench",
-                   "calibrate", "campaign", "demo", "hosts", "study_prefilter")
+                   "calibrate", "score", "campaign", "demo", "hosts", "study_prefilter")
 
 
 def register(sub) -> None:
