@@ -294,3 +294,42 @@ def test_build_without_a_compiler_ships_the_numpy_step(tmp_path, monkeypatch):
     inst.close()
     assert "observer step: numpy reference; no usable compiled kernel" in msgs
     assert not fault.any() and np.isfinite(R).all()
+
+
+@pytest.mark.parametrize("typ", ["momentum", "kalman"])
+def test_rest_bias_numpy_compiled_offline_agree(lib, typ):
+    """The rest bias (rest_bias.py) through a stretch at rest, a contact relaxing from 12 to 6 N·m, a
+    backwards time stamp (the bias is kept), stale inputs and its limit: the numpy step, the kernel
+    and the offline path agree on r (= r - b), the bias taken out and every flag, on every sample."""
+    from cobot_observer.build import model_files
+    m = load_model(*model_files("cobot6r"))
+    s = m.settings
+    s.stale_input_time, s.rest_bias_time, s.type = 0.3, 0.5, typ
+    s.rest_bias_limit = np.full(m.n, 2.0)
+    N = 3000
+    t = np.arange(N) * 0.002
+    phase = t[:, None] + np.arange(m.n)
+    amp = np.where((t > 1.0) & (t < 2.0), 0.0, 0.4)[:, None]      # at rest from 1 to 2 s
+    q, qd = 0.3 + amp * np.sin(phase), amp * np.cos(phase)
+    tau = np.array([m.dynamics.gravity(x) for x in q]) + m.friction_torque(q, qd)
+    tau += np.random.default_rng(2).normal(0, 0.05, tau.shape) + 1.0    # a static offset
+    tau[1000:2500, 0] += 12.0
+    tau[1700:2500, 0] -= 6.0
+    t[1800] = t[1799] - 0.002
+    q[2600:], qd[2600:], tau[2600:] = q[2600], qd[2600], tau[2600]
+    off = run_offline(m, t, q, qd, tau)
+    o, cs = MomentumObserver(m), kernel.CompiledStep(lib, MomentumObserver(m))
+    for k in range(N):
+        o.step(t[k], q[k], qd[k], tau[k])
+        cs.io.inputs[:] = np.concatenate([q[k], qd[k], tau[k]])
+        cs.step(t[k])
+        if not o.fault:
+            np.testing.assert_allclose(cs.io.r, o.r, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(off.r[k], o.r, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(cs.io.bias, o.bias_used, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(off.bias[k], o.bias_used, rtol=0, atol=1e-10)
+            for a, b in ((cs.io.collision, o.collision), (cs.io.episode, o.episode), (off.episode[k], o.episode),
+                         (off.collision[k], o.collision)):
+                assert np.array_equal(a, b), k
+    assert np.abs(off.bias).max() == 2.0                   # the limit binds somewhere
+    assert off.collision[1100:2500, 0].all()                # latched through the restart at 1800

@@ -580,3 +580,70 @@ def test_native_build_refuses_effects_the_kernel_does_not_evaluate(tmp_path, eff
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and effect in err[0] and "native" in err[0], r.stderr
     assert not list(out.glob("*.fmu")) if out.exists() else True
+
+
+REST_BIAS = {"rest_bias_time": 2.0, "rest_bias_limit": 3.0, "threshold": 2.0, "contact_threshold": 1.0}
+
+
+def _hold_and_touches(model, N=1500, seed=5):
+    """A pose held (noise on the measured torque, a static offset the model does not explain) with
+    three touches on joint 2 (above its threshold widened at rest, 2 + 2.44 N·m) and a moving stretch
+    of joint 1: the rest bias's start, adaptation, freeze and rest onset."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(N) * DT
+    q = np.tile(np.array([0.2, -0.9, 1.1, 0.1, 1.2, 0.3]), (N, 1))
+    qd = np.zeros((N, model.n))
+    move = (t > 1.6) & (t < 2.0)
+    q[:, 0] += np.cumsum(np.where(move, 0.3, 0.0)) * DT
+    qd[move, 0] = 0.3
+    tau = np.array([model.dynamics.gravity(x) for x in q]) + model.friction_torque(q, qd)
+    tau += 0.8 + rng.normal(0, 0.03, tau.shape)
+    for a in (0.4, 1.0, 2.4):
+        tau[(t >= a) & (t < a + 0.15), 1] += 10.0
+    return t, q, qd, tau
+
+
+def test_rest_bias_native_equals_pythonfmu_numpy_and_offline(cobot):
+    """rest_bias_time > 0 (rest_bias.py): the native FMU, the pythonfmu FMU (compiled and numpy step)
+    and the offline API agree on r (= r - rest bias), the flags and the rest_bias output over a held
+    pose with touches; the robustness sequence (bad inputs, backwards time, rollback, a serialized
+    state) with the rest bias on gives the same outputs natively and in the pythonfmu FMU."""
+    model = cobot["model"]
+    n = model.n
+    t, q, qd, tau = _hold_and_touches(model)
+    drivers = {"py": Driver(cobot["py"], "py", REST_BIAS),
+               "numpy": Driver(cobot["py"], "numpy", {**REST_BIAS, "compiled_kernel": False}),
+               "native": Driver(cobot["native"], "native", REST_BIAS)}
+    bias = {k: [] for k in drivers}
+    for k in range(len(t)):
+        x = np.concatenate([q[k], qd[k], tau[k]])
+        for name, d in drivers.items():
+            d.step(t[k], x)
+            bias[name].append(d.I.fmu.getReal(d.I.vrs("rest_bias")))
+    assert_same(drivers["py"], drivers["native"], n)
+    assert_same(drivers["numpy"], drivers["native"], n)
+    for name in ("py", "numpy"):
+        np.testing.assert_allclose(np.array(bias["native"]), np.array(bias[name]), rtol=0, atol=1e-9)
+    p = load_params(cobot["params"]).to_dict()
+    p["observer"].update(rest_bias_time=2.0, rest_bias_limit=3.0, thresholds=2.0, contact_thresholds=1.0)
+    off = run_offline(load_model(cobot["urdf"], params_from_dict(p, "test")), t, q, qd, tau)
+    rb, _, _, bb, _ = drivers["native"].arrays(n)
+    np.testing.assert_allclose(rb, off.r, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array(bias["native"]), off.bias, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(bb[:, :n], off.collision)
+    ep = bb[:, 2 * n + 2:3 * n + 2]
+    np.testing.assert_array_equal(ep, off.episode)
+    # what it is for: the static offset taken out, each touch its own episode on joint 2
+    assert np.abs(off.bias[:, 1]).max() > 0.5 and len(runs_of(ep[:, 1])) == 3, (off.bias[::100, 1], runs_of(ep[:, 1]))
+    ops = _script(*_robustness_inputs(model))
+    a, b = Driver(cobot["py"], "py2", REST_BIAS), Driver(cobot["native"], "native2", REST_BIAS)
+    run_script(a, ops)
+    run_script(b, ops)
+    d = assert_same(a, b, n)
+    print(f"rest bias: native vs pythonfmu max |dr| = {d:.2e} N·m over {len(b.rows)} steps of the robustness "
+          f"sequence; vs offline {np.abs(rb - off.r).max():.2e} N·m")
+
+
+def runs_of(x) -> list:
+    d = np.diff(np.concatenate([[0], np.asarray(x, int), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))

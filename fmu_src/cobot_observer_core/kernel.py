@@ -26,7 +26,7 @@ from .observer import MomentumObserver
 
 SOURCE = Path(__file__).with_name("observer_kernel.c")
 LIBRARY_NAME = "observer_kernel.so"
-ABI = 5
+ABI = 6
 #: flags the library must be compiled with: no FMA contraction or fast-math, numpy's roundings
 CFLAGS = ["-O2", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math"]
 
@@ -69,6 +69,9 @@ class _Cobs(ctypes.Structure):
         # ABI 5: the stale-input watchdog and contact episodes
         + [(k, _d) for k in ("stale_time", "release_time", "changed_at")]
         + [(k, _p) for k in ("episode", "episode_above", "out_episode", "out_episode_any")]
+        # ABI 6: the rest bias (rest_bias.py)
+        + [("rest_bias_time", _d), ("bias_started", _i32)]
+        + [(k, _p) for k in ("rb_limit", "bias", "was_hold", "out_bias")]
     )
 
 
@@ -112,7 +115,7 @@ class KernelIO:
 
     def __init__(self, n: int, inputs=None, r=None, tau_f=None, F=None, collision=None,
                  collision_any=None, contact=None, contact_any=None, fault=None, link=None, command=None,
-                 episode=None, episode_any=None):
+                 episode=None, episode_any=None, bias=None):
         def arr(x, size, dtype):
             a = np.zeros(size, dtype=dtype) if x is None else x
             if a.dtype != dtype or a.shape != (size,) or not a.flags.c_contiguous:
@@ -125,6 +128,7 @@ class KernelIO:
         self.collision_any, self.contact_any = arr(collision_any, 1, np.bool_), arr(contact_any, 1, np.bool_)
         self.fault, self.link = arr(fault, 1, np.bool_), arr(link, 1, np.int64)
         self.episode, self.episode_any = arr(episode, n, np.bool_), arr(episode_any, 1, np.bool_)
+        self.bias = arr(bias, n, np.float64)              # the rest bias taken out of r
 
 
 class CompiledStep:
@@ -170,7 +174,8 @@ class CompiledStep:
         for f, a in (("inp", io.inputs), ("cmd", io.command), ("out_r", io.r), ("out_tau_f", io.tau_f), ("out_F", io.F),
                      ("out_col", io.collision), ("out_col_any", io.collision_any),
                      ("out_con", io.contact), ("out_con_any", io.contact_any), ("out_fault", io.fault),
-                     ("out_link", io.link), ("out_episode", io.episode), ("out_episode_any", io.episode_any)):
+                     ("out_link", io.link), ("out_episode", io.episode), ("out_episode_any", io.episode_any),
+                     ("out_bias", io.bias)):
             bind(f, a)
         d = observer.dynamics.data                     # the observer's own pinocchio data
         self._pm, self._pd = observer.dynamics.model, d
@@ -186,8 +191,10 @@ class CompiledStep:
         for f in ("p_prev", "beta_prev", "r_prime", "r", "tau_f", "q_filtered", "qd_filtered",
                   "e", "g", "A", "B", "k_tau", "k_p", "k_d", "p_hat", "P_pp", "P_pd", "P_dd"):
             bind(f, np.zeros(n))
-        for f in ("collision", "contact", "resting", "held", "stalled", "episode"):
+        for f in ("collision", "contact", "resting", "held", "stalled", "episode", "was_hold"):
             bind(f, np.zeros(n, dtype=bool))
+        for f in ("rb_limit", "bias"):
+            bind(f, np.zeros(n))
         bind("force", np.zeros(3))
         bind("in_prev", np.zeros(3 * n))
         for f in ("anchor", "rest_since", "last_above", "widen_now", "episode_above"):
@@ -217,6 +224,8 @@ class CompiledStep:
         s.stale_time, s.release_time = o.stale_time, o.release_time
         s.filter_tau = o.filter.tau
         s.kalman = int(o.type == "kalman")
+        s.rest_bias_time = o.rest_bias_time
+        a["rb_limit"][:] = o.rest_bias_limit
         a["k_tau"][:], a["k_p"][:] = o.kalman_torque_noise, o.kalman_momentum_noise
         a["k_d"][:] = o.kalman_disturbance_intensity
 
@@ -277,6 +286,9 @@ class CompiledStep:
         fs.last_above, fs.widen = a["last_above"].copy(), a["widen_now"].copy()
         fs.episode, fs.episode_above = a["episode"].copy(), a["episode_above"].copy()
         obs._changed_at = s.changed_at if s.has_prev else None
+        rb = obs.rest_bias
+        rb.bias, rb.was_hold, rb.started = a["bias"].copy(), a["was_hold"].copy(), bool(s.bias_started)
+        obs.bias_used = self.io.bias.copy()
         for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
             setattr(obs.kalman, f, a[f].copy())
         obs._last_inputs = a["in_prev"].copy() if s.has_prev else None
@@ -306,6 +318,9 @@ class CompiledStep:
         a["last_above"][:], a["widen_now"][:] = fs.last_above, fs.widen
         a["episode_above"][:] = fs.episode_above
         s.changed_at = obs._changed_at if obs._changed_at is not None else 0.0
+        rb = obs.rest_bias
+        a["bias"][:], a["was_hold"][:], s.bias_started = rb.bias, rb.was_hold, int(rb.started)
+        self.io.bias[:] = obs.bias_used
         for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
             a[f][:] = getattr(obs.kalman, f)
         a["in_prev"][:] = obs._last_inputs if obs._last_inputs is not None else 0.0

@@ -84,6 +84,7 @@ class ObserverResult:
     episode: np.ndarray | None = None      # (N, n) bool: contact episodes (not latching, flags.py)
     bias: np.ndarray | None = None         # (N, n) rest bias taken out of r [N*m] (rest_bias.py), None = off
     bias_state: RestBias | None = None     # the rest bias state after the last sample (kept across a restart)
+    hold: np.ndarray | None = None         # (N, n) bool, with the rest bias: where the joint holds a pose
 
     @property
     def episode_any(self) -> np.ndarray | None:
@@ -163,6 +164,7 @@ class MomentumObserver:
         self.r_prime = np.zeros(n)          # the disturbance estimate (both types)
         self.kalman = KalmanState(n)
         self.r = np.zeros(n)
+        self.bias_used = np.zeros(n)        # rest bias taken out of r at the last sample (FMU output)
         self.tau_f = np.zeros(n)
         self.contact = np.zeros(n, dtype=bool)
         self.episode = np.zeros(n, dtype=bool)
@@ -346,10 +348,10 @@ class MomentumObserver:
         r = self.r
         if self.rest_bias_time > 0:
             self.r = self.rest_bias.residual(r, hold, fs.held, fs.episode, self.rest_bias_limit)
+            self.bias_used = self.rest_bias.bias.copy()     # the level taken out of this sample's r
         self.collision, self.contact, self.episode = fs.flags(s, t, self.r, ok, hold, qdf, acknowledge)
         if self.rest_bias_time > 0:
-            self.rest_bias.update(r, self.r, h, hold, self.episode, self.contact_thresholds,
-                                  self.rest_bias_time, self.release_time, self.rest_bias_limit)
+            self.rest_bias.update(r, h, hold, self.episode, self.rest_bias_time, self.rest_bias_limit)
         self.contact_link = contact_link_index(self.contact)
 
     # -- state for FMU get/set state ------------------------------------------------

@@ -72,7 +72,7 @@ from .params import OBSERVER_TYPES
 
 ABSURD_Q = 100.0       # rad
 ABSURD_FACTOR = 10.0   # x URDF velocity / effort limit
-STATE_FORMAT, STATE_VERSION = "cobot-observer-fmu-state", 3
+STATE_FORMAT, STATE_VERSION = "cobot-observer-fmu-state", 4
 
 #: valid values of the parameters (by base name): "> 0" or ">= 0" (finite); observer_type 0 or 1
 PARAMETER_RULES = {"K_r": "> 0", "K": ">= 0", "threshold": ">= 0", "contact_threshold": ">= 0",
@@ -80,7 +80,7 @@ PARAMETER_RULES = {"K_r": "> 0", "K": ">= 0", "threshold": ">= 0", "contact_thre
                    "standstill_command_tolerance": ">= 0", "standstill_dwell": ">= 0", "hold_time": ">= 0",
                    "filter_tau": ">= 0", "kalman_torque_noise": ">= 0", "kalman_momentum_noise": "> 0",
                    "kalman_disturbance_intensity": "> 0", "stale_input_time": ">= 0",
-                   "contact_release_time": ">= 0"}
+                   "contact_release_time": ">= 0", "rest_bias_time": ">= 0", "rest_bias_limit": ">= 0"}
 
 
 def value_problem(base: str, value) -> str:
@@ -130,7 +130,7 @@ class ObserverFmu:
         self.ack = T.add("acknowledge", "boolean", "input", "discrete", None, False,
                          "release latched collision flags (while true, flags do not latch)")
         self.r = T.add_array("r", n, "real", "output", "continuous", "N.m", None,
-                             "residual: estimated external torque")
+                             "residual: estimated external torque (with the rest bias: less its rest level)")
         self.col = T.add_array("collision", n, "boolean", "output", "discrete", None, None,
                                "|r| above the collision threshold")
         self.col_any = T.add("collision", "boolean", "output", "discrete", None, None,
@@ -195,6 +195,13 @@ class ObserverFmu:
                               "at the threshold where the joint holds a pose, else at the contact threshold")
         self.ep_any = T.add("contact_episode", "boolean", "output", "discrete", None, None,
                             "any joint in a contact episode")
+        self.rbt = T.add("rest_bias_time", "real", "parameter", "fixed", "s", s.rest_bias_time,
+                         "rest bias (rest_bias.py): time constant of the rest level taken out of r while a joint "
+                         "holds a pose (0 = off)")
+        self.rbl = T.add_array("rest_bias_limit", n, "real", "parameter", "fixed", "N.m", list(s.rest_bias_limit),
+                               "rest bias: the most it absorbs")
+        self.rbias = T.add_array("rest_bias", n, "real", "output", "continuous", "N.m", None,
+                                 "rest bias: the rest level taken out of r (0 when off)")
         apply_build_defaults(T, resources)
         self.resources = Path(resources)
         self.kernel: kernel.CompiledStep | None = None
@@ -241,7 +248,7 @@ class ObserverFmu:
                              collision_any=T.bools[one(self.col_any)], contact=T.bools[self.con],
                              contact_any=T.bools[one(self.con_any)], fault=T.bools[one(self.fault)],
                              link=T.ints[one(self.link)], episode=T.bools[self.ep],
-                             episode_any=T.bools[one(self.ep_any)])
+                             episode_any=T.bools[one(self.ep_any)], bias=T.reals[self.rbias])
         try:
             lib = kernel.load_library(lib_path)
         except OSError as exc:
@@ -286,6 +293,7 @@ class ObserverFmu:
             ftau = float(R[self.ftau])
             if ftau != o.filter.tau:
                 o.set_filter_tau(ftau)
+            o.rest_bias_time, o.rest_bias_limit = float(R[self.rbt]), R[self.rbl].copy()
         o.thresholds, o.contact_thresholds = R[self.th].copy(), R[self.cth].copy()
         o.position_tolerance = float(R[self.ptol])
         o.command_tolerance = float(R[self.ctol])
@@ -393,6 +401,7 @@ class ObserverFmu:
         if self._faulted:
             self._clear_fault(t)
         R[self.r] = o.r
+        R[self.rbias] = o.bias_used
         R[self.tau_f] = o.tau_f
         B[self.col] = o.collision
         B[self.con] = o.contact

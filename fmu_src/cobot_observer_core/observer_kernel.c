@@ -15,8 +15,9 @@
  *   cobs_post  p = (M + diag(I_rotor)) qd, beta = tau - tau_f + C^T qd - G, the exact
  *              first-order-hold momentum update (observer.py, module docstring) or, with
  *              kalman set, the Kalman momentum observer's step (observer_kalman.py), residual,
- *              the flag logic of flags.FlagState (standstill widening only at rest, latching),
- *              contact link, FMU outputs.
+ *              the rest bias (rest_bias.py: with rest_bias_time > 0 the flags see r - b), the flag
+ *              logic of flags.FlagState (standstill widening only at rest, latching), contact link,
+ *              FMU outputs.
  * Time (observer.MomentumObserver.time_check): a sample not later than the last one (or at a
  * time that is not finite) is a TIME_FAULT, an exact repeat (same time, same inputs) a SKIP;
  * after time went backwards, the next later sample returns RESTART (the caller resets the
@@ -246,6 +247,9 @@ int64_t cobs_post(cobs_t *o)
         }
         p += o->rotor[j] * qdf[j];
         const double beta = o->net[j] + (ctq - G[j]);
+        const int biased = o->rest_bias_time > 0.0;
+        if (!update && biased)                 /* rest bias: the arm taken at rest at its first sample */
+            o->r_prime[j] = -beta;
         if (o->kalman) {
             if (update) {
                 kalman_joint(o, j, h, p, beta);
@@ -264,10 +268,10 @@ int64_t cobs_post(cobs_t *o)
         }
         o->p_prev[j] = p;
         o->beta_prev[j] = beta;
-        o->r[j] = o->K[j] * o->r_prime[j];
+        const double r_raw = o->K[j] * o->r_prime[j];
+        o->r[j] = r_raw;
         o->q_filtered[j] = qf[j];
         o->qd_filtered[j] = qdf[j];
-        const double a = fabs(o->r[j]);
         /* flags.FlagState.rest_ok: where the widening may apply (ok), where the joint holds a pose */
         const double t = o->t_cur;
         const int still = fabs(qdf[j]) < o->standstill_velocity;
@@ -286,6 +290,19 @@ int64_t cobs_post(cobs_t *o)
             hold = still;
             ok = still && t - o->rest_since[j] >= o->dwell - TIME_EPS;
         }
+        /* rest_bias.RestBias.residual: the start, rest onsets (the flags of the sample before), r - b */
+        if (biased) {
+            const double L = o->rb_limit[j];
+            const double clipped = r_raw < -L ? -L : (r_raw > L ? L : r_raw);
+            if (!o->bias_started)
+                o->bias[j] = clipped;
+            else if (hold && !o->was_hold[j] && !o->held[j] && !o->episode[j])
+                o->bias[j] = clipped;
+            o->r[j] = r_raw - o->bias[j];
+            if (o->out_bias)                   /* the level taken out of this sample's r */
+                o->out_bias[j] = o->bias[j];
+        }
+        const double a = fabs(o->r[j]);
         double widen = 0.0;
         if (o->widen && ok) {
             double w = fabs(qdf[j]);
@@ -311,10 +328,20 @@ int64_t cobs_post(cobs_t *o)
             o->episode_above[j] = t;
         o->episode[j] = (uint8_t)(raw || (o->episode[j] && (ep_above || t - o->episode_above[j] < o->release_time - TIME_EPS)));
         o->collision[j] = o->held[j];
+        if (biased) {                          /* rest_bias.RestBias.update */
+            if (hold && !o->episode[j]) {
+                const double L = o->rb_limit[j];
+                const double moved = o->bias[j] + (-expm1(-h / o->rest_bias_time)) * (r_raw - o->bias[j]);
+                o->bias[j] = moved < -L ? -L : (moved > L ? L : moved);
+            }
+            o->was_hold[j] = (uint8_t)hold;
+        }
         if (o->contact[j])
             link = j + 1;
     }
     o->has_prev = 1;
+    if (o->rest_bias_time > 0.0)
+        o->bias_started = 1;
     o->t_prev = o->t_cur;
     o->contact_link = link;
     if (!link || !o->has_force)

@@ -7,7 +7,7 @@
 #include <stdint.h>
 #include <string.h>
 
-#define COBS_ABI 5
+#define COBS_ABI 6
 #define N_BASIS 6            /* effects.BASIS: qd, 1, sin q, cos q, sin 2q, cos 2q */
 #define STEP_RTOL 1e-9       /* filters.STEP_RTOL */
 #define TIME_EPS 1e-9        /* flags.TIME_EPS */
@@ -58,6 +58,14 @@ typedef struct {
     uint8_t *episode;
     double *episode_above;
     uint8_t *out_episode, *out_episode_any;
+    /* ABI 6: rest bias (rest_bias.py): rest_bias_time (0 = off), limit (n), state: bias (n, the level
+     * taken out of r), was_hold (n), bias_started; out_bias (n) the level taken out of this sample's r */
+    double rest_bias_time;
+    int32_t bias_started;
+    const double *rb_limit;
+    double *bias;
+    uint8_t *was_hold;
+    double *out_bias;
 } cobs_t;
 
 int cobs_abi(void);

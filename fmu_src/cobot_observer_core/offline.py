@@ -134,7 +134,7 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
     out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
                                                                dtype=getattr(first, f).dtype))
            for f in ("r", "collision", "collision_any", "contact", "tau_f", "qd_filtered", "threshold",
-                     "contact_link", "force", "fault", "widening", "rest_weight", "episode", "bias")}
+                     "contact_link", "force", "fault", "widening", "rest_weight", "episode", "bias", "hold")}
     written = np.zeros(N, bool)
     for ix, res in zip(segs, parts):
         for f, arr in out.items():
@@ -206,10 +206,10 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
                 r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
                               - g * (beta[k] - beta[k - 1]))
     r = r_prime * obs.K
-    b = None
+    b = hold = None
     if on_bias:
-        col, con, widen, rest_w, episode, r, b, bias = flags_with_rest_bias(obs, t, r, qf, qdf, q_raw, command,
-                                                                           latched, bias)
+        col, con, widen, rest_w, episode, r, b, hold, bias = flags_with_rest_bias(obs, t, r, qf, qdf, q_raw,
+                                                                                 command, latched, bias)
     else:
         col, con, widen, rest_w, episode = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command,
                                                          latched)
@@ -220,13 +220,14 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
         for k in np.flatnonzero(link):
             force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
     return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
-                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w, episode, b, bias)
+                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w, episode, b, bias,
+                          hold)
 
 
 def flags_with_rest_bias(obs: MomentumObserver, t, r_raw, qf, qdf, q, command, latched, bias):
     """The flags with the rest bias (rest_bias.py): sample by sample, as the streaming observer
     (the bias depends on the flags before it). Returns (collision, contact, widening, rest weight,
-    episode, r - b, b, the bias state at the end)."""
+    episode, r - b, b, where the joint holds a pose, the bias state at the end)."""
     N, n = r_raw.shape
     s = obs.flag_settings()
     fs = FlagState(n)
@@ -237,17 +238,18 @@ def flags_with_rest_bias(obs: MomentumObserver, t, r_raw, qf, qdf, q, command, l
         bias = RestBias(n)
     else:
         bias.restart()
-    out = {k: np.zeros((N, n), bool) for k in ("col", "con", "ep")}
+    out = {k: np.zeros((N, n), bool) for k in ("col", "con", "ep", "hold")}
     widen, w, e, b = (np.zeros((N, n)) for _ in range(4))
     for k in range(N):
         cmd = None if command is None else (command[0][k], command[1][k])
         ok, hold = fs.rest_ok(s, t[k], qf[k], qdf[k], q[k], cmd)
+        out["hold"][k] = hold
         e[k] = bias.residual(r_raw[k], hold, fs.held, fs.episode, obs.rest_bias_limit)
         b[k] = bias.bias
         out["col"][k], out["con"][k], out["ep"][k] = fs.flags(s, t[k], e[k], ok, hold, qdf[k])
         widen[k] = fs.widen
         if s.standstill_velocity > 0:
             w[k] = np.where(ok, standstill_weight(qdf[k], s.standstill_velocity), 0.0)
-        bias.update(r_raw[k], e[k], t[k] - t[k - 1] if k else 0.0, hold, out["ep"][k], obs.contact_thresholds,
-                    obs.rest_bias_time, obs.release_time, obs.rest_bias_limit)
-    return out["col"], out["con"], widen, w, out["ep"], e, b, bias
+        bias.update(r_raw[k], t[k] - t[k - 1] if k else 0.0, hold, out["ep"][k], obs.rest_bias_time,
+                    obs.rest_bias_limit)
+    return out["col"], out["con"], widen, w, out["ep"], e, b, out["hold"], bias

@@ -11,19 +11,16 @@ e = r - b instead of r, b the joint's rest level (per joint, |b| <= ``rest_bias_
   after a restart (time went backwards) b is kept;
 * **rest onset**: where a joint comes to hold a pose (flags.py's "holds a pose") with no flag raised,
   b restarts at its residual then;
-* **slow path**: while the joint holds a pose and no contact episode is up, b follows the raw
-  residual r with time constant T_b (a slow drift is absorbed; a touch rises far faster);
-* **fast path**: during a contact episode b is frozen while |e| is above half the episode's peak
-  or the residual still moves (|r - s| > the contact threshold, s the residual low-passed over
-  ``contact_release_time``); once the contact has let go (below half its peak) and the residual is
-  steady, b follows it over ``contact_release_time``: the level friction holds after a touch becomes
-  the new rest level, so the episode ends and the next touch is its own;
-* b is frozen while the joint moves (does not hold a pose) and on faulty samples.
+* **adaptation**: while the joint holds a pose and no contact episode is up on it, b follows the
+  raw residual r with time constant T_b: a slow drift, and the level friction holds after a touch
+  once the touch's episode has ended, are absorbed; a touch rises far faster than T_b;
+* b is frozen while the joint moves (does not hold a pose), while its contact episode is up (a
+  contact that holds the residual above the threshold, a clamp, stays flagged for as long as it
+  lasts) and on faulty samples.
 
-What it costs, bounded by L: a contact present at the start or at a rest onset without a flag, one
-rising slower than about threshold / T_b, and one that relaxes below half its peak and holds there
-are absorbed up to L; beyond L the rest shows (the blind zone for them is threshold + widening + L).
-A contact that stays near its peak (a clamp) keeps b frozen and stays flagged while it lasts.
+What it costs, bounded by L: a contact present at the start or at a rest onset without a flag, and
+one rising slower than about threshold / T_b, are absorbed up to L; beyond L the rest shows (for
+them the blind zone at rest is threshold + widening + L).
 ``rest_bias_limit`` defaults to the thresholds; ``calibrate`` sets it to margin x the largest
 residual at rest in the collision-free data (what the thresholds would need without the bias).
 
@@ -36,9 +33,6 @@ import math
 
 import numpy as np
 
-#: a contact episode counts as let go once |e| is at most this fraction of its peak
-RELEASE_FRACTION = 0.5
-
 
 def rate(h: float, T: float) -> float:
     """The share of the way a first-order filter of time constant T goes in a step h (1 if T = 0)."""
@@ -48,7 +42,7 @@ def rate(h: float, T: float) -> float:
 class RestBias:
     """Per-joint rest bias state (module docstring)."""
 
-    STATE = ("bias", "ref", "peak", "was_hold", "started")
+    STATE = ("bias", "was_hold", "started")
 
     def __init__(self, n: int):
         self.n = n
@@ -57,8 +51,6 @@ class RestBias:
     def reset(self) -> None:
         n = self.n
         self.bias = np.zeros(n)
-        self.ref = np.zeros(n)            # the residual low-passed over contact_release_time
-        self.peak = np.zeros(n)           # the current episode's peak |e|
         self.was_hold = np.ones(n, bool)  # (no rest onset at the first sample: the start sets b)
         self.started = False
 
@@ -73,33 +65,24 @@ class RestBias:
         the flags of the sample before)."""
         if not self.started:
             self.bias = np.clip(r, -limit, limit)
-            self.ref = np.array(r, dtype=float)
             self.started = True
         else:
             onset = hold & ~self.was_hold & ~held & ~episode
             self.bias = np.where(onset, np.clip(r, -limit, limit), self.bias)
         return r - self.bias
 
-    def update(self, r, e, h: float, hold, episode, contact_thresholds, T_b: float, T_rel: float,
-               limit) -> None:
-        """After the flags of this sample (``episode``): the slow and the fast path."""
-        a = np.abs(e)
-        self.peak = np.where(episode, np.maximum(self.peak, a), 0.0)
-        self.ref = self.ref + rate(h, T_rel) * (r - self.ref)
-        slow = hold & ~episode
-        fast = hold & episode & (a <= RELEASE_FRACTION * self.peak) & (np.abs(r - self.ref) <= contact_thresholds)
-        alpha = np.where(fast, rate(h, T_rel), rate(h, T_b))
-        moved = np.clip(self.bias + alpha * (r - self.bias), -limit, limit)
-        self.bias = np.where(slow | fast, moved, self.bias)
+    def update(self, r, h: float, hold, episode, T_b: float, limit) -> None:
+        """After the flags of this sample (``episode``): the adaptation over the step h."""
+        moved = np.clip(self.bias + rate(h, T_b) * (r - self.bias), -limit, limit)
+        self.bias = np.where(hold & ~episode, moved, self.bias)
         self.was_hold = np.array(hold, dtype=bool)
 
     def get_state(self) -> dict:
-        return {"bias": self.bias.tolist(), "ref": self.ref.tolist(), "peak": self.peak.tolist(),
-                "was_hold": self.was_hold.tolist(), "started": bool(self.started)}
+        return {"bias": self.bias.tolist(), "was_hold": self.was_hold.tolist(), "started": bool(self.started)}
 
     def set_state(self, d: dict) -> None:
         vals = {}
-        for k in ("bias", "ref", "peak", "was_hold"):
+        for k in ("bias", "was_hold"):
             v = np.array(d[k], dtype=bool if k == "was_hold" else float)
             if v.shape != (self.n,):
                 raise ValueError(f"rest bias state {k} has shape {v.shape}, expected ({self.n},)")

@@ -9,6 +9,11 @@ holding a pose must be flagged) and, with ``--report DIR``, go into a report wit
 alarm on the recordings (detection/tune.py), then calibrates at the chosen setting; its report
 (tune.md, tune.json, tune_curve.png) goes into ``--report DIR`` (default: next to ``--out``).
 ``--K-r`` / ``--filter-tau`` / ``--observer-type`` calibrate at given settings instead.
+
+``--rest-bias SECONDS`` turns the rest bias on (rest_bias.py: the flags see the residual less the
+level it holds at rest, so thresholds learned on some poses hold on others) and calibrates its limit
+(``--rest-bias-limit`` states it). ``--touch-free LABELS`` calibrates on the parts of the recordings
+outside ``--touch-guard`` BEFORE AFTER s around every labelled touch (a label column or an events file).
 """
 from __future__ import annotations
 
@@ -44,6 +49,12 @@ def _command_line(a) -> str:
             parts += [flag, f"{v:g}" if isinstance(v, float) else v]
     if a.standstill_velocity is not None:
         parts += ["--standstill-velocity", f"{a.standstill_velocity:g}"]
+    if a.rest_bias is not None:
+        parts += ["--rest-bias", f"{a.rest_bias:g}"]
+    if a.rest_bias_limit is not None:
+        parts += ["--rest-bias-limit", f"{a.rest_bias_limit:g}"]
+    if a.touch_free:
+        parts += ["--touch-free", q(a.touch_free), "--touch-guard", *(f"{g:g}" for g in a.touch_guard)]
     if a.force:
         parts.append("--force")
     parts += ["--out", q(str(a.out)), "--report", q(str(a.report))]
@@ -87,12 +98,25 @@ def _cmd_calibrate(a) -> int:
     for key, v in (("K_r", a.K_r), ("filter_tau", a.filter_tau), ("type", a.observer_type)):
         if v is not None:
             params.observer[key] = v
-    if fixed:
+    if a.rest_bias is not None:
+        if not (a.rest_bias > 0):
+            raise UserError(f"--rest-bias must be a time constant > 0 s, got {a.rest_bias}")
+        params.observer["rest_bias_time"] = a.rest_bias
+    if a.rest_bias_limit is not None:
+        if not (a.rest_bias_limit >= 0) or not params.observer.get("rest_bias_time"):
+            raise UserError("--rest-bias-limit needs the rest bias (--rest-bias, or rest_bias_time in the "
+                            f"parameter file) and a limit >= 0 N·m, got {a.rest_bias_limit}")
+        params.observer["rest_bias_limit"] = a.rest_bias_limit
+    if fixed or a.rest_bias is not None or a.rest_bias_limit is not None:
         from cobot_observer_core.params import params_from_dict
-        params = params_from_dict(params.to_dict(), "--K-r/--filter-tau/--observer-type")
+        params = params_from_dict(params.to_dict(), "--K-r/--filter-tau/--observer-type/--rest-bias")
         model = load_model(a.urdf, params)
     # every recording read and checked before any computation
     recs = C.read_all(model, a.recordings, a.force)
+    notes = []
+    if a.touch_free:
+        recs, notes = C.touch_free_parts(recs, a.touch_free, a.touch_guard)
+    paths = [r.path for r in recs]
     held_recs = C.read_all(model, a.held_out or [], a.force)
     push_recs = C.read_all(model, a.pushes or [], a.force)
     if a.standstill_velocity is not None:
@@ -106,13 +130,18 @@ def _cmd_calibrate(a) -> int:
         if not (a.step_ratio > 1.0):
             raise UserError(f"--step-ratio must be > 1 (a contact above the threshold), got {a.step_ratio}")
         tuned = T.tune(a.urdf, params, recs, margin=a.margin, rest_weight=a.rest_weight,
-                       step_ratio=a.step_ratio, types=a.tune_types)
+                       step_ratio=a.step_ratio, types=a.tune_types,
+                       limit=model.settings.rest_bias_limit if a.rest_bias_limit is not None else None)
         params = tuned.params
         model = load_model(a.urdf, params)
-    cal, cal_obs = C.calibrate_recordings(model, a.recordings, a.margin, a.rest_weight, recs)
+    fixed_limit = None
+    if a.rest_bias_limit is not None:
+        fixed_limit = model.settings.rest_bias_limit
+    cal, cal_obs = C.calibrate_recordings(model, paths, a.margin, a.rest_weight, recs, fixed_limit)
+    cal.warnings[:0] = notes
     new = C.calibrated_params(params, cal)
     model_cal = load_model(a.urdf, new)
-    cal_check = C.validate(model_cal, C.observe_all(model_cal, a.recordings, "check", recs), None)
+    cal_check = C.validate(model_cal, C.observe_all(model_cal, paths, "check", recs), None)
     held_obs = C.observe_all(model_cal, a.held_out or [], "held-out", held_recs)
     held = C.validate(model_cal, held_obs, None)
     bursts = C.BurstSettings()
@@ -157,7 +186,12 @@ def _cmd_calibrate(a) -> int:
         print(f"  {name}: {th[j]:.3f} / {th[j] + ssm[j]:.3f}; external torque {ext_moving[j]:.3f} / "
               f"{ext_rest[j]:.3f} (standstill_margin {ssm[j]:.3f}; "
               f"peak |r| moving {cal.peak_moving[j]:.3f}, at rest {cal.peak_rest[j]:.3f})")
-    for w in cal.warnings:
+    if cal.rest_bias_limit is not None:
+        print("rest bias: time constant {:g} s; limit (the most it absorbs) [N·m]: ".format(
+            new.observer["rest_bias_time"]) + ", ".join(f"{j} {v:.3f}" for j, v in zip(cal.joints, cal.rest_bias_limit)))
+    for w in notes:
+        print(w)
+    for w in cal.warnings[len(notes):]:
         print(f"cobot-observer: warning: {w}", file=sys.stderr)
     bad = [c["recording"] for c in cal_check if c["events"]]
     if bad:   # cannot happen with margin >= 1 unless the code is wrong: say so loudly
@@ -171,9 +205,13 @@ def _cmd_calibrate(a) -> int:
               f"{len(p['unmatched_events'])} event(s) outside bursts")
     if tuned is not None:
         c, r = tuned.chosen, tuned.reference
+        for n_ in tuned.notes:
+            print(f"tune: {n_}")
         print(f"tuned: {c.setting.label}: mean delay {1e3 * c.score:.0f} ms (median {1e3 * c.median():.0f} ms, "
-              f"{c.missed}/{c.delays.size} missed) vs the parameter file's {r.setting.label}: "
-              f"{1e3 * r.score:.0f} ms ({r.missed} missed)")
+              f"{c.missed}/{c.delays.size} missed, {c.offset_misses} of them against a rest offset; "
+              f"{c.cv_false_alarms} left-out false alarms) vs the parameter file's {r.setting.label}: "
+              f"{1e3 * r.score:.0f} ms ({r.missed} missed, {r.offset_misses} against a rest offset; "
+              f"{r.cv_false_alarms} left-out false alarms)")
     print(f"wrote {out}" + (f" and {a.report}/report.md, calibration.json, plots" if a.report else "")
           + (", tune.md" if tuned is not None else ""))
     return 0
@@ -208,4 +246,15 @@ def register(sub) -> None:
     p.add_argument("--K-r", type=float, help="calibrate at this observer gain K_r [1/s] (not with --tune)")
     p.add_argument("--filter-tau", type=float, help="calibrate at this prefilter time constant [s] (not with --tune)")
     p.add_argument("--observer-type", choices=TYPES, help="calibrate this observer type (not with --tune)")
+    p.add_argument("--rest-bias", type=float, metavar="SECONDS",
+                   help="turn on the rest bias with this time constant (the flags see r less its level at rest; "
+                        "its limit is calibrated: margin x the largest residual at rest)")
+    p.add_argument("--rest-bias-limit", type=float, metavar="N·m",
+                   help="state the rest bias limit (the most it absorbs, every joint) instead of calibrating it")
+    p.add_argument("--touch-free", metavar="COLUMN|EVENTS.json",
+                   help="calibrate on the parts of the recordings away from every labelled touch (a label column "
+                        "or an events file)")
+    p.add_argument("--touch-guard", type=float, nargs=2, default=[0.1, 1.0], metavar=("BEFORE", "AFTER"),
+                   help="--touch-free: leave out this long [s] before and after each touch (0.1 1.0; after a "
+                        "touch the residual takes a while to settle)")
     p.set_defaults(func=_cmd_calibrate, out_is_file=True)

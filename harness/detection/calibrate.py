@@ -21,9 +21,21 @@ little rather than inflate the widening by 1/w. The widening never exceeds what
 the friction model explains at rest (``cap``, the model's static friction level,
 which the observer enforces too): where the resting data need more, the moving
 threshold is raised instead, and a note says so.
+
+With the rest bias on (``rest_bias_time`` > 0, rest_bias.py) the residual calibrated is r - b,
+the departure from the joint's rest level, on a run whose thresholds no residual reaches (so the
+bias follows the data as it does under any thresholds these data do not cross, i.e. every
+calibration with margin >= 1), and the bias limit is set first:
+
+    rest_bias_limit_j = margin * max |r_j|  over the samples where the joint holds a pose
+
+the level the thresholds would need without the bias: a pose whose rest level the calibration
+data show is absorbed whole, and the bias absorbs no more than the plain calibration would leave
+unflagged.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from collections.abc import Iterable, Sequence
@@ -67,6 +79,7 @@ class Calibration:
     warnings: list[str] = field(default_factory=list)
     peak_moving_at: list[tuple[int, int]] = field(default_factory=list)   # (run, sample) per joint
     peak_rest_at: list[tuple[int, int]] = field(default_factory=list)
+    rest_bias_limit: np.ndarray | None = None   # [N*m] with the rest bias: the most it absorbs per joint
 
     def effective(self, rest_weight: np.ndarray) -> np.ndarray:
         """The observer's effective threshold per sample (N, n), from its rest weight (N, n)."""
@@ -89,6 +102,8 @@ class Calibration:
             for key, at in (("peak_moving_at", self.peak_moving_at), ("peak_rest_at", self.peak_rest_at)):
                 if at:
                     per[j][key] = {"run": at[i][0], "sample": at[i][1]}
+            if self.rest_bias_limit is not None:
+                per[j]["rest_bias_limit"] = float(self.rest_bias_limit[i])
         return {"method": ("threshold = margin * max|r| (moving); standstill_margin = max(0, max((margin*|r| "
                            "- threshold)/w)) at rest, w = clip(1 - |qd_filtered|/standstill_velocity, 0, 1) "
                            "where the joint is at rest (flags.py), capped by the model's static friction"),
@@ -163,6 +178,8 @@ def calibrated_params(params: Params, cal: Calibration) -> Params:
     p.observer["thresholds"] = {j: float(v) for j, v in zip(cal.joints, cal.thresholds)}
     p.observer["standstill_margin"] = {j: float(v) for j, v in zip(cal.joints, cal.standstill_margin)}
     p.observer["standstill_velocity"] = cal.standstill_velocity
+    if cal.rest_bias_limit is not None:
+        p.observer["rest_bias_limit"] = {j: float(v) for j, v in zip(cal.joints, cal.rest_bias_limit)}
     if p.joints is None:
         p.joints = list(cal.joints)
     d = cal.to_dict()
@@ -180,7 +197,7 @@ class Observed:
 
     @property
     def name(self) -> str:
-        return Path(self.path).name
+        return Path(self.path).name     # (a part of a recording: file#t=start-end)
 
 
 def read_all(model: ArmModel, paths: Sequence[str | Path], force: bool = False) -> list[Recording]:
@@ -205,17 +222,95 @@ def observe_all(model: ArmModel, paths: Sequence[str | Path], desc: str = "obser
 
 
 def file_digest(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    """sha256 (16 hex) of a recording's file (a part of one, ``file#t=a-b``: of its file)."""
+    return hashlib.sha256(Path(str(path).split("#t=")[0]).read_bytes()).hexdigest()[:16]
+
+
+def touch_free_parts(recs: Sequence[Recording], labels: str,
+                     guard: tuple[float, float]) -> tuple[list[Recording], list[str]]:
+    """The parts of each recording at least ``guard`` = (before, after) s from every labelled touch (a
+    label column or an events file, detection/score.py), each its own recording
+    (``path#t=start-end``), and notes. After a touch the residual takes a while to settle (the
+    observer, the hand moving away), hence the longer guard after it."""
+    from ..errors import UserError
+    from .score import read_events_file, touches_of
+    before, after = guard
+    if not all(math.isfinite(g) and g >= 0 for g in guard):
+        raise UserError(f"--touch-guard must be times >= 0 s, got {before:g} {after:g}")
+    events = read_events_file(labels) if str(labels).lower().endswith(".json") else None
+    out, notes = [], []
+    for rec in recs:
+        touches = touches_of(rec, labels, events)
+        free = np.ones(len(rec), bool)
+        for a, b in touches:
+            free &= ~((rec.time >= a - before) & (rec.time <= b + after))
+        parts = [(i, j) for i, j in segments(free) if j - i >= 2]
+        for i, j in parts:
+            part = rec.slice(np.arange(i, j))
+            part.path = f"{rec.path}#t={rec.time[i]:.3f}-{rec.time[j - 1]:.3f}"
+            out.append(part)
+        notes.append(f"{Path(rec.path).name}: {len(touches)} touches; touch-free parts ({before:g} s before and "
+                     f"{after:g} s after a touch excluded): " + (", ".join(f"{rec.time[i]:.2f}-{rec.time[j - 1]:.2f} s" for i, j in parts)
+                                    or "none"))
+    if not out:
+        raise UserError(f"--touch-free: no part of the recordings is free of touches with guards of {before:g} s "
+                        f"before and {after:g} s after each")
+    return out, notes
+
+
+UNREACHED = 1e12     # [N*m] a threshold no residual reaches
+
+
+def unflagged(model: ArmModel, limit: np.ndarray | None = None) -> ArmModel:
+    """The model with thresholds no residual reaches and (rest bias) the given rest_bias_limit
+    (None: no limit): what a calibration run uses, so the rest bias follows the data unflagged."""
+    s = model.settings
+    big = np.full(model.n, UNREACHED)
+    return dataclasses.replace(model, settings=dataclasses.replace(
+        s, thresholds=big, contact_thresholds=big.copy(),
+        rest_bias_limit=big.copy() if limit is None else np.asarray(limit, float).copy()))
+
+
+def bias_limit(results: Sequence[ObserverResult], n: int, margin: float) -> np.ndarray:
+    """margin * max |r| (the residual before the rest bias) where a joint holds a pose, over all runs
+    (over all samples for a joint that never does)."""
+    raw = [res.r + res.bias for res in results]
+    hold = [res.hold for res in results]
+    out = np.zeros(n)
+    for j in range(n):
+        at = [np.abs(r[h[:, j], j]) for r, h in zip(raw, hold) if h[:, j].any()]
+        vals = np.concatenate(at) if at else np.concatenate([np.abs(r[:, j]) for r in raw])
+        out[j] = _ceil(margin * float(vals.max())) if vals.size else 0.0
+    return out
+
+
+def calibration_runs(model: ArmModel, recs: Sequence[Recording], margin: float,
+                     limit: np.ndarray | None = None) -> tuple[list[ObserverResult], np.ndarray | None]:
+    """The observer over collision-free recordings, for calibration: as is without the rest bias;
+    with it, unflagged, after the bias limit (``limit``, else :func:`bias_limit` of a first run)."""
+    if model.settings.rest_bias_time <= 0:
+        return [observe_recording(model, r) for r in recs], None
+    if limit is None:
+        limit = bias_limit([observe_recording(unflagged(model), r) for r in recs], model.n, margin)
+    m = unflagged(model, limit)
+    return [observe_recording(m, r) for r in recs], np.asarray(limit, float)
 
 
 def calibrate_recordings(model: ArmModel, paths: Sequence[str | Path], margin: float = DEFAULT_MARGIN,
                          rest_weight: float = DEFAULT_REST_WEIGHT,
-                         recs: Sequence[Recording] | None = None) -> tuple[Calibration, list[Observed]]:
-    observed = observe_all(model, paths, "calibration", recs)
+                         recs: Sequence[Recording] | None = None,
+                         limit: np.ndarray | None = None) -> tuple[Calibration, list[Observed]]:
+    """Thresholds (and, with the rest bias, its limit unless ``limit`` states it) from collision-free
+    recordings."""
+    if recs is None:
+        recs = read_all(model, paths, force=True)
+    results, lim = calibration_runs(model, recs, margin, limit)
+    observed = [Observed(str(p), r, res) for p, r, res in zip(paths, recs, results)]
     cal = calibrate_residuals([(o.result.r, o.result.rest_weight) for o in observed], model.joint_names,
                               margin, model.settings.standstill_velocity, rest_weight,
                               [f"{o.name} ({len(o.recording)} samples, sha256 {file_digest(o.path)})"
                                for o in observed], cap=model.static_friction_level())
+    cal.rest_bias_limit = lim
     return cal, observed
 
 

@@ -21,8 +21,28 @@ here from the same recursions (first-order hold filter and update, or the Kalman
 covariance at the onset); tests/test_tune.py checks that against run_offline on the recording
 with the step added.
 
-4. false alarms out of sample: each recording in turn is left out, the thresholds calibrated on the
-   others, and the alarm events on the left-out one counted (``cv_false_alarms``).
+With the rest bias (``rest_bias_time`` > 0, rest_bias.py) the flagged residual is r - b: the step
+response is superposed on the raw residual and the bias recursion (start, rest onsets, the slow
+path, its limit) is run on the sum over the window, which is exact up to the first crossing (before
+it no flag is up, so the fast path is idle); tests/test_tune.py checks it against run_offline.
+
+4. false alarms out of sample: each recording in turn is left out, the thresholds (and the bias
+   limit) calibrated on the others, and the alarm events on the left-out one counted
+   (``cv_false_alarms``); with the rest bias the observer runs again on it with those settings (its
+   bias then meets the left-out pose's rest level with the others' limit).
+
+Data: many short recordings at rest are pooled. A recording shorter than ``MIN_RECORDING`` holds no
+step (named in the report) but counts for the thresholds. A recording is refused only for what
+looks like a contact, a transient: its residual leaving its own rest level (the residual relative
+to the level it starts at, less its median) by more than ``CONTACT_FACTOR`` x the most any other
+recording's does; a static offset, which depends on the pose, is not one.
+
+Why steps go unflagged for every setting: without the rest bias a joint resting at a static offset
+s (model error at that pose) needs a threshold above |s|, and a step against the offset moves the
+residual to s - c, which a step of ``step_ratio`` x threshold leaves inside the threshold whenever
+|s| > (step_ratio - 1) x threshold. No gain changes that; the report counts these contacts
+(``offset_misses``: the steady state, clean residual at the onset plus the step's response at the
+window's end, stays within the threshold) and the rest bias removes the cause.
 
 The setting chosen minimises the mean delay, a missed contact counting as ``window``, among the
 settings with no more left-out false alarms than the reference (zero on the recordings themselves
@@ -31,29 +51,29 @@ changes neither delay nor false alarms.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from cobot_observer_core import ArmModel, load_model
-from cobot_observer_core.observer import MomentumObserver
+from cobot_observer_core.observer import MomentumObserver, ObserverResult
 from cobot_observer_core.observer_kalman import KalmanState, kalman_step
 from cobot_observer_core.params import Params
 
 from ..cosim.metrics import segments
 from ..errors import UserError
 from ..recording import Recording, observe_recording
-from .calibrate import Calibration, calibrate_residuals
+from .calibrate import Calibration, bias_limit, calibrate_residuals, calibration_runs, unflagged
 
 K_R_GRID = (10.0, 25.0, 50.0, 100.0, 200.0, 400.0)          # [1/s]
 FILTER_GRID = (0.0, 0.005, 0.01, 0.02, 0.05)                # [s]
 KALMAN_BANDWIDTH = (25.0, 50.0, 100.0, 200.0, 400.0)        # [rad/s] disturbance bandwidth omega
 KALMAN_FILTER_GRID = (0.0, 0.01, 0.02)
-SETTLE = 1.0            # [s] no onset before this (observer start, the rest dwell)
+SETTLE = 0.5            # [s] no onset before this (observer start, the rest dwell)
 WINDOW = 0.5            # [s] a contact not flagged this long after its onset is missed
-MIN_RECORDING = SETTLE + WINDOW
-MIN_TOTAL = 6.0         # [s] of collision-free data in all
-CONTACT_FACTOR = 2.5    # a recording whose |r| exceeds this x the others' peak holds a contact
+MIN_RECORDING = SETTLE + WINDOW     # [s] shorter recordings hold no step (they count for the thresholds)
+CONTACT_FACTOR = 2.5    # a recording whose residual leaves its rest level by this x the others' most holds a contact
 
 
 @dataclass(frozen=True)
@@ -79,6 +99,8 @@ class Evaluated:
     at_rest: np.ndarray                  # per contact: the joint was at rest at the onset
     window: float
     cv_false_alarms: int = 0             # alarm events on each recording left out of the calibration
+    offset_misses: int = 0               # missed contacts whose steady state stays within the threshold
+    cv_per_recording: list[int] = field(default_factory=list)
 
     @property
     def missed(self) -> int:
@@ -104,8 +126,10 @@ class Evaluated:
                 "score_s": self.score, "median_delay_s": self.median(),
                 "median_delay_rest_s": self.median(self.at_rest),
                 "median_delay_moving_s": self.median(~self.at_rest), "missed": self.missed,
-                "contacts": int(self.delays.size), "cv_false_alarms": self.cv_false_alarms, "thresholds": self.cal.thresholds.tolist(),
-                "standstill_margin": self.cal.standstill_margin.tolist(),
+                "contacts": int(self.delays.size), "cv_false_alarms": self.cv_false_alarms,
+                "cv_false_alarms_per_recording": self.cv_per_recording, "offset_misses": self.offset_misses,
+                "thresholds": self.cal.thresholds.tolist(), "standstill_margin": self.cal.standstill_margin.tolist(),
+                "rest_bias_limit": None if self.cal.rest_bias_limit is None else self.cal.rest_bias_limit.tolist(),
                 "mean_threshold": self.mean_threshold}
 
 
@@ -122,16 +146,20 @@ class TuneResult:
     notes: list[str] = field(default_factory=list)
 
 
-def check_data(recs: list[Recording], names: list[str]) -> None:
-    """Enough collision-free data to tune, else UserError saying how much is needed."""
+def check_data(recs: list[Recording], names: list[str]) -> list[str]:
+    """Enough collision-free data to tune (at least 2 recordings, one long enough to hold a step),
+    else UserError saying how much is needed; returns the notes naming recordings too short for a
+    step (they count for the thresholds)."""
     dur = [float(r.time[-1] - r.time[0]) for r in recs]
     short = [f"{r.path} ({d:.2f} s)" for r, d in zip(recs, dur) if d < MIN_RECORDING]
-    if short:
-        raise UserError(f"--tune: recording(s) too short to place a contact: {', '.join(short)}; each needs "
-                        f">= {MIN_RECORDING:g} s ({SETTLE:g} s settling + {WINDOW:g} s to flag)")
-    if len(recs) < 2 or sum(dur) < MIN_TOTAL:
-        raise UserError(f"--tune needs at least 2 collision-free recordings and {MIN_TOTAL:g} s in all, got "
-                        f"{len(recs)} with {sum(dur):.2f} s")
+    if len(recs) < 2 or len(short) == len(recs):
+        raise UserError(f"--tune needs at least 2 collision-free recordings, one of them >= {MIN_RECORDING:g} s "
+                        f"({SETTLE:g} s settling + {WINDOW:g} s to flag) to hold a contact; got {len(recs)} with "
+                        f"{sum(dur):.2f} s in all, the longest {max(dur):.2f} s")
+    if not short:
+        return []
+    return [f"{len(short)} recording(s) too short to hold a step (< {MIN_RECORDING:g} s), used for the thresholds "
+            f"only: {', '.join(short)}"]
 
 
 def estimate_noise(model: ArmModel, recs: list[Recording]) -> dict:
@@ -178,8 +206,11 @@ def _model(urdf, params: Params, observer: dict) -> ArmModel:
 
 
 def _onsets(rec: Recording, n_on: int, window: float) -> np.ndarray:
+    """Onset samples, evenly from SETTLE to the last that leaves ``window``; none if it does not fit."""
     t = rec.time
     lo, hi = t[0] + SETTLE, t[-1] - window
+    if hi < lo:
+        return np.zeros(0, int)
     times = np.linspace(lo, hi, n_on) if n_on > 1 else np.array([lo])
     return np.unique(np.searchsorted(t, times))
 
@@ -244,74 +275,142 @@ def kalman_covariance(model: ArmModel, t: np.ndarray, at: np.ndarray) -> np.ndar
     return out
 
 
+def _calibrated(model: ArmModel, cal: Calibration, contact_thresholds=None) -> ArmModel:
+    """The model with a calibration's thresholds, widening and bias limit (the parameter file's
+    contact-threshold rule: half the thresholds unless it states them)."""
+    s = model.settings
+    cth = 0.5 * cal.thresholds if contact_thresholds is None else np.asarray(contact_thresholds, float)
+    return dataclasses.replace(model, settings=dataclasses.replace(
+        s, thresholds=cal.thresholds.copy(), contact_thresholds=cth, standstill_margin=cal.standstill_margin.copy(),
+        rest_bias_limit=s.rest_bias_limit if cal.rest_bias_limit is None else cal.rest_bias_limit.copy()))
+
+
+def _stepped_bias(o: ObserverResult, t: np.ndarray, k0: np.ndarray, idx: np.ndarray, r_step: np.ndarray,
+                  T_b: float, limit: np.ndarray) -> np.ndarray:
+    """(onsets, W, n): the rest bias the flags use over each window of the run with the step (raw
+    residual ``r_step``), by rest_bias.RestBias's recursion before any flag: rest onsets, the slow path
+    where the joint holds a pose, the limit."""
+    m, W, n = r_step.shape
+    hold = o.hold[idx]                                      # (onsets, W, n)
+    prev = o.hold[np.maximum(idx - 1, 0)]
+    onset = hold & ~prev & (idx > 0)[:, :, None]
+    out = np.zeros((m, W, n))
+    b = o.bias[k0].copy()                                   # the bias in use at the onset (before its update)
+    for i in range(W):
+        if i > 0:                                           # the update after the sample before
+            kp = idx[:, i - 1]
+            h = (t[kp] - t[kp - 1])[:, None]
+            alpha = -np.expm1(-h / T_b)
+            b = np.where(hold[:, i - 1], np.clip(b + alpha * (r_step[:, i - 1] - b), -limit, limit), b)
+        b = np.where(onset[:, i], np.clip(r_step[:, i], -limit, limit), b)
+        out[:, i] = b
+    return out
+
+
 def evaluate(urdf, params: Params, setting: Setting, observer: dict, recs: list[Recording],
              onsets: list[np.ndarray], sizes: list[np.ndarray] | None, margin: float, rest_weight: float,
-             window: float) -> tuple[Evaluated, list]:
+             window: float, limit: np.ndarray | None = None) -> tuple[Evaluated, list]:
     """Clean thresholds and the delays of the injected contacts for one setting. ``sizes``
     (per recording (onsets, n)): the contact sizes; None = step_ratio is applied by the caller
     (the reference run returns its effective thresholds at the onsets instead)."""
     model = _model(urdf, params, observer)
-    runs = [observe_recording(model, r) for r in recs]
-    cal = calibrate_residuals([(o.r, o.rest_weight) for o in runs], model.joint_names, margin,
-                              model.settings.standstill_velocity, rest_weight,
-                              cap=model.static_friction_level())
+    biased = model.settings.rest_bias_time > 0
+    fixed = limit is not None
+    runs, limit = calibration_runs(model, recs, margin, limit)
     pairs = [(o.r, o.rest_weight) for o in runs]
-    cv = 0
+    cal = calibrate_residuals(pairs, model.joint_names, margin, model.settings.standstill_velocity, rest_weight,
+                              cap=model.static_friction_level())
+    cal.rest_bias_limit = limit
+    cth = params.observer.get("contact_thresholds")
+    cth = None if cth is None else model.settings.contact_thresholds
+    cv = []
     for i in range(len(runs)):
-        ci = calibrate_residuals(pairs[:i] + pairs[i + 1:], model.joint_names, margin,
-                                 model.settings.standstill_velocity, rest_weight, cap=model.static_friction_level())
-        cv += len(segments(ci.flags(*pairs[i]).any(axis=1)))
-    delays, rest, effs = [], [], []
+        rest = pairs[:i] + pairs[i + 1:]
+        ci = calibrate_residuals(rest, model.joint_names, margin, model.settings.standstill_velocity, rest_weight,
+                                 cap=model.static_friction_level())
+        if biased:       # the left-out pose's own run, with the others' thresholds and bias limit
+            ci.rest_bias_limit = limit if fixed else bias_limit(runs[:i] + runs[i + 1:], model.n, margin)
+            res = observe_recording(_calibrated(model, ci, cth), recs[i])
+            cv.append(len(segments((np.abs(res.r) > res.threshold).any(axis=1))))
+        else:
+            cv.append(len(segments(ci.flags(*pairs[i]).any(axis=1))))
+    delays, rest, effs, offset_misses = [], [], [], 0
     for rec, o, k0, c in zip(recs, runs, onsets, sizes or [None] * len(recs)):
         eff = cal.effective(o.rest_weight)
         effs.append(eff[k0])
-        if c is None:
+        if c is None or not len(k0):
             continue
         t = rec.time
         W = int(np.max(np.searchsorted(t, t[k0] + window, side="right") - k0))
         W = max(2, min(W, len(t) - int(k0.min())))
         resp = step_response(model, t, k0, W)
         idx = np.minimum(k0[:, None] + np.arange(W)[None, :], len(t) - 1)
-        r0, th = o.r[idx], eff[idx]                  # (onsets, W, n)
+        th = eff[idx]                                # (onsets, W, n)
+        raw = o.r + o.bias if biased else o.r
         dt = t[idx] - t[k0][:, None]
         for sign in (1.0, -1.0):
-            above = np.abs(r0 + sign * c[:, None, :] * resp) > th
+            r_step = raw[idx] + sign * c[:, None, :] * resp
+            e = r_step - _stepped_bias(o, t, k0, idx, r_step, model.settings.rest_bias_time, limit) \
+                if biased else r_step
+            above = np.abs(e) > th
             above &= (dt <= window + 1e-12)[:, :, None]
             first = np.argmax(above, axis=1)         # (onsets, n)
             hit = above.any(axis=1)
             d = np.where(hit, np.take_along_axis(dt[:, :, None].repeat(o.r.shape[1], 2),
                                                  first[:, None, :], 1)[:, 0, :], np.nan)
+            # a contact whose steady state stays inside the threshold: no gain can flag it
+            offset_misses += int((~hit & (np.abs(e[:, -1]) <= th[:, -1])).sum())
             delays.append(d.ravel())
             rest.append((o.rest_weight[k0] >= rest_weight).ravel())
     ev = Evaluated(setting, observer, cal, np.concatenate(delays) if delays else np.zeros(0),
-                   np.concatenate(rest) if rest else np.zeros(0, bool), window, cv)
+                   np.concatenate(rest) if rest else np.zeros(0, bool), window, int(sum(cv)), offset_misses, cv)
     return ev, effs
 
 
+def departures(model: ArmModel, recs: list[Recording]) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Per recording and joint: how far the residual leaves its own rest level, max |e - median e|
+    (e: the residual less the level it starts at, i.e. the rest bias frozen after the start and the
+    rest onsets, no thresholds; a static offset, whatever the pose, is 0, a transient its size), the
+    largest |r| (no bias), and e itself."""
+    s = model.settings
+    probe = unflagged(dataclasses.replace(model, settings=dataclasses.replace(s, rest_bias_time=1e12)))
+    dep, peak, es = [], [], []
+    for r in recs:
+        res = observe_recording(probe, r)
+        e = res.r
+        dep.append(np.abs(e - np.median(e, axis=0)).max(axis=0))
+        peak.append(np.abs(e + res.bias).max(axis=0))
+        es.append(e)
+    return np.array(dep), np.array(peak), es
+
+
 def check_contacts(urdf, params: Params, observer: dict, recs: list[Recording]) -> None:
-    """Refuse a recording whose residual (the reference setting) exceeds CONTACT_FACTOR x the peak
-    of all the other recordings on some joint: it holds a contact (or motion the others lack)."""
+    """Refuse a recording whose residual leaves its rest level (:func:`departures`) by more than
+    CONTACT_FACTOR x the largest |residual| of all the other recordings on some joint: it holds a
+    contact (or motion the others lack). Its own static offset does not count."""
     model = _model(urdf, params, observer)
-    peaks = np.array([np.abs(observe_recording(model, r).r).max(axis=0) for r in recs])
+    dep, peak, es = departures(model, recs)
     for i, r in enumerate(recs):
-        others = np.delete(peaks, i, axis=0).max(axis=0)
-        ratio = peaks[i] / np.maximum(others, 1e-9)
+        others = np.delete(peak, i, axis=0).max(axis=0)
+        ratio = dep[i] / np.maximum(others, 1e-9)
         j = int(np.argmax(ratio))
         if ratio[j] > CONTACT_FACTOR:
-            res = observe_recording(model, r)
-            k = int(np.argmax(np.abs(res.r[:, j])))
+            e = es[i][:, j]
+            k = int(np.argmax(np.abs(e - np.median(e))))
             raise UserError(f"--tune: {r.path} looks like it holds a contact: joint {model.joint_names[j]}'s "
-                            f"residual reaches {ratio[j]:.1f}x the other recordings' peak at t = {r.time[k]:.2f} s; "
-                            f"tune on collision-free recordings only (remove it)")
+                            f"residual leaves its rest level by {dep[i, j]:.3g} N·m at t = {r.time[k]:.2f} s, "
+                            f"{ratio[j]:.1f}x the largest residual of any other recording ({others[j]:.3g} N·m); "
+                            f"a transient, not a pose's static offset: tune on collision-free recordings only "
+                            f"(remove it)")
 
 
 def tune(urdf, params: Params, recs: list[Recording], *, margin: float, rest_weight: float,
          step_ratio: float = 1.5, types=("momentum", "kalman"), onsets: int = 12, window: float = WINDOW,
-         progress: bool = True) -> TuneResult:
+         progress: bool = True, limit: np.ndarray | None = None) -> TuneResult:
     """Search the grid; returns the chosen setting and every setting's delays (module docstring)."""
     from ..progress import bar
     base = load_model(urdf, params)
-    check_data(recs, base.joint_names)
+    notes = check_data(recs, base.joint_names)
     noise = estimate_noise(base, recs)
     o = params.observer
     ref_obs = {k: o[k] for k in ("type", "K_r", "filter_tau", "kalman_torque_noise", "kalman_momentum_noise",
@@ -319,19 +418,18 @@ def tune(urdf, params: Params, recs: list[Recording], *, margin: float, rest_wei
     check_contacts(urdf, params, ref_obs, recs)
     ons = [_onsets(r, onsets, window) for r in recs]
     ref_setting = Setting(o["type"], o["K_r"] if np.isscalar(o["K_r"]) else None, float(o["filter_tau"]), None)
-    _, effs = evaluate(urdf, params, ref_setting, ref_obs, recs, ons, None, margin, rest_weight, window)
+    _, effs = evaluate(urdf, params, ref_setting, ref_obs, recs, ons, None, margin, rest_weight, window, limit)
     sizes = [step_ratio * e for e in effs]
-    ref, _ = evaluate(urdf, params, ref_setting, ref_obs, recs, ons, sizes, margin, rest_weight, window)
+    ref, _ = evaluate(urdf, params, ref_setting, ref_obs, recs, ons, sizes, margin, rest_weight, window, limit)
     results = []
     for s in bar(grid(types), desc="tune", unit="setting", disable=not progress):
         ev, _ = evaluate(urdf, params, s, observer_settings(s, noise), recs, ons, sizes, margin, rest_weight,
-                         window)
+                         window, limit)
         results.append(ev)
     ok = [e for e in results + [ref] if e.cv_false_alarms <= ref.cv_false_alarms]
     chosen = min(ok, key=lambda e: (e.score, e.missed))
     p = params.copy()
     p.observer.update(chosen.observer)
-    notes = []
     if chosen is ref:
         notes.append("no setting of the grid is faster than the parameter file's own: kept")
     return TuneResult(ref, results, chosen, p, {k: (v.tolist() if hasattr(v, "tolist") else v)

@@ -77,7 +77,7 @@ def observer_variables(urdf: Path, params, defaults: dict | None = None) -> Vari
                      ("threshold", impl.th), ("contact_threshold", impl.cth),
                      ("standstill_margin", impl.ssm), ("kalman_torque_noise", impl.ktau),
                      ("kalman_momentum_noise", impl.kp), ("kalman_disturbance_intensity", impl.kd),
-                     ("contact_episode", impl.ep)):
+                     ("contact_episode", impl.ep), ("rest_bias_limit", impl.rbl), ("rest_bias", impl.rbias)):
         starts[base] = sl.start
     for name, vr in (("acknowledge", impl.ack), ("collision_any", impl.col_any), ("contact_any", impl.con_any),
                      ("fault", impl.fault), ("contact_link", impl.link), ("standstill_position_tolerance", impl.ptol),
@@ -85,7 +85,8 @@ def observer_variables(urdf: Path, params, defaults: dict | None = None) -> Vari
                      ("hold_time", impl.hold), ("filter_tau", impl.ftau), ("friction_compensation", impl.fcomp),
                      ("compiled_kernel", impl.ckern), ("command_inputs", impl.cmd_on),
                      ("observer_type", impl.otype), ("stale_input_time", impl.stale),
-                     ("contact_release_time", impl.release), ("contact_episode_any", impl.ep_any)):
+                     ("contact_release_time", impl.release), ("contact_episode_any", impl.ep_any),
+                     ("rest_bias_time", impl.rbt)):
         starts[name] = vr
     n = impl.n
     # the C layer relies on these runs of consecutive references (as the kernel does)

@@ -15,11 +15,12 @@
  *                 fail-safe and the state held (one warning per fault episode); an exact repeat is
  *                 skipped; after time went backwards the observer restarts at the next later sample
  *                 (flags latched then stay until acknowledged). contact_episode[i]: the non-latching
- *                 contact episodes (flags.py).
+ *                 contact episodes (flags.py). rest_bias_time > 0: the rest bias (rest_bias.py), the
+ *                 flags see r - rest_bias (kept across a restart).
  *   observer      observer_type 0: first-order momentum observer, 1: Kalman momentum observer
  *                 (observer_kalman.py) with its kalman_* settings; both in observer_kernel.c
  *   parameters    fixed ones (K_r, K, filter_tau, compiled_kernel, command_inputs, observer_type,
- *                 kalman_*) set after
+ *                 kalman_*, rest_bias_*) set after
  *                 initialisation are refused: fmi2Error, the value in use stays. Invalid values fail
  *                 fmi2ExitInitializationMode with fmi2Error and a message naming the parameter (the
  *                 instance stays usable); an invalid value of a tunable one set later is refused at
@@ -50,7 +51,7 @@
 #define NV COBS_NVARS
 #define NBASIS (6 + COBS_N_EXP)
 #define STATE_MAGIC 0x53424f43u      /* "COBS" */
-#define STATE_VERSION 3u           /* 3: episodes, stale watchdog, the mode, a checksum */
+#define STATE_VERSION 4u           /* 3: episodes, stale watchdog, the mode, a checksum; 4: rest bias */
 
 #if COBS_N > COBS_NMAX
 #error "more joints than COBS_NMAX"
@@ -75,6 +76,8 @@ typedef struct {
     double G[N], M[N * N], ctq[N];
     uint8_t episode[N];
     double episode_above[N];
+    double rb_limit[N], bias[N];     /* rest bias: its limit in use, its level */
+    uint8_t was_hold[N];
     double filter_tau;               /* the prefilter's time constant in use */
     double last_time;                /* t + h of the last completed doStep (fmi2LastSuccessfulTime) */
     int32_t mode, faulted, dirty;
@@ -158,6 +161,8 @@ static void bind(inst_t *o)
     k->episode = s->episode; k->episode_above = s->episode_above;
     k->out_episode = s->bools + VR_CONTACT_EPISODE;
     k->out_episode_any = s->bools + VR_CONTACT_EPISODE_ANY;
+    k->rb_limit = s->rb_limit; k->bias = s->bias; k->was_hold = s->was_hold;
+    k->out_bias = s->reals + VR_REST_BIAS;
 }
 
 /* the model's constants in the kernel (never taken from a state's bytes) */
@@ -208,7 +213,12 @@ static void observer_reset(state_t *s, int keep_latch)
     Z(e); Z(g); Z(A); Z(B); Z(collision); Z(contact); Z(resting); Z(held); Z(stalled);
     Z(force); Z(in_prev); Z(anchor); Z(rest_since); Z(widen_now);
     Z(p_hat); Z(P_pp); Z(P_pd); Z(P_dd); Z(episode);
+    if (!keep_latch) {                       /* rest_bias.RestBias.restart keeps the level */
+        Z(bias);
+        k->bias_started = 0;
+    }
 #undef Z
+    memset(s->was_hold, 1, sizeof s->was_hold);
     k->changed_at = 0.0;
     for (int j = 0; j < N; j++) {
         s->held[j] = keep_latch ? held[j] : 0;
@@ -289,6 +299,8 @@ static int apply_parameters(inst_t *o, int initial)
         memcpy(s->k_p, R + VR_KALMAN_MOMENTUM_NOISE, sizeof s->k_p);
         memcpy(s->k_d, R + VR_KALMAN_DISTURBANCE_INTENSITY, sizeof s->k_d);
         k->kalman = (int32_t)otype;
+        k->rest_bias_time = R[VR_REST_BIAS_TIME];
+        memcpy(s->rb_limit, R + VR_REST_BIAS_LIMIT, sizeof s->rb_limit);
         if (ftau != s->filter_tau) {         /* MomentumObserver.set_filter_tau: a new filter */
             s->filter_tau = ftau;
             filter_reset(s);
