@@ -125,11 +125,13 @@ def test_tune_is_faster_than_the_paper_settings_at_no_more_false_alarms(data, tm
     assert np.median(d_t) < np.median(d_p)
 
 
-@pytest.mark.parametrize("typ", ["momentum", "kalman"])
-def test_superposed_delay_equals_the_observer_on_the_recording_with_the_step(data, typ):
+@pytest.mark.parametrize("typ,bias", [("momentum", 0.0), ("kalman", 0.0), ("momentum", 0.2), ("kalman", 0.2)])
+def test_superposed_delay_equals_the_observer_on_the_recording_with_the_step(data, typ, bias):
+    """With the rest bias (0.2 s: much of a step is absorbed before it is flagged, at rest) too."""
     m0 = data["model"]
     recs = [read_recording(f, m0.n) for f in data["jit"]["free"]]
     params = load_params(data["params"])
+    params.observer["rest_bias_time"] = bias
     noise = T.estimate_noise(m0, recs)
     s = T.Setting(typ, 50.0 if typ == "momentum" else None, 0.01, 100.0 if typ == "kalman" else None)
     obs = T.observer_settings(s, noise)
@@ -141,6 +143,8 @@ def test_superposed_delay_equals_the_observer_on_the_recording_with_the_step(dat
     p = model.params.copy()
     p.observer["thresholds"] = ev.cal.thresholds.tolist()
     p.observer["standstill_margin"] = ev.cal.standstill_margin.tolist()
+    if bias:
+        p.observer["rest_bias_limit"] = ev.cal.rest_bias_limit.tolist()
     mc = load_model(data["urdf"], p)
     rec, k0 = recs[0], ons[0]
     n, checked = m0.n, 0
@@ -157,22 +161,29 @@ def test_superposed_delay_equals_the_observer_on_the_recording_with_the_step(dat
                 assert (np.isnan(d) and np.isnan(want)) or abs(d - want) < 1e-9, (sign, i, j, d, want)
                 checked += not np.isnan(want)
     assert checked >= len(k0)
+    if bias:     # the bias really acted at rest: delays differ from the same setting without it
+        params.observer["rest_bias_time"] = 0.0
+        plain, _ = T.evaluate(data["urdf"], params, s, obs, recs, ons, sizes, 1.2, 0.5, T.WINDOW)
+        assert ev.cal.rest_bias_limit is not None and plain.cal.rest_bias_limit is None
+        assert not np.array_equal(np.nan_to_num(ev.delays), np.nan_to_num(plain.delays))
 
 
 def test_bad_input_one_error_line_nothing_written(data, tmp_path, capsys):
     d = data["1k"]
     base = ["calibrate", "--urdf", str(data["urdf"]), "--params", str(data["params"])]
     cases = [
-        ([str(d["free"][0])], "needs at least 2 collision-free recordings and 6 s"),
+        ([str(d["free"][0])], "needs at least 2 collision-free recordings"),
         ([*map(str, d["free"][:2]), str(d["contact"][0])], "looks like it holds a contact"),
         ([*map(str, d["free"]), "--K-r", "50"], "--tune chooses the observer type, K_r and filter_tau"),
         ([*map(str, d["free"]), "--tune-types", "luenberger"], "unknown observer type(s) ['luenberger']"),
     ]
-    short = tmp_path / "short.csv"
-    rec = read_recording(d["free"][0])
-    k = int(np.searchsorted(rec.time, 1.0))
-    write_csv(short, recording_columns(rec.time[:k], rec.q[:k], rec.qd[:k], rec.tau[:k]))
-    cases.append(([*map(str, d["free"]), str(short)], "too short to place a contact"))
+    shorts = []
+    for i, f in enumerate(d["free"][:2]):             # 0.8 s each: none can hold a step
+        rec = read_recording(f)
+        k = int(np.searchsorted(rec.time, 0.8))
+        shorts.append(tmp_path / f"short{i}.csv")
+        write_csv(shorts[-1], recording_columns(rec.time[:k], rec.q[:k], rec.qd[:k], rec.tau[:k]))
+    cases.append(([*map(str, shorts)], "one of them >= 1 s (0.5 s settling + 0.5 s to flag) to hold a contact"))
     for i, (args, msg) in enumerate(cases):
         out, rep = tmp_path / f"o{i}.json", tmp_path / f"r{i}"
         capsys.readouterr()

@@ -13,14 +13,14 @@ def _command_line(a) -> str:
     parts += [q(r) for r in a.recordings] + ["--labels", q(a.labels)]
     if a.compare:
         parts += ["--compare", q(a.compare), "--compare-sign", a.compare_sign]
-    parts += ["--late", f"{a.late:g}", "--out", q(str(a.out))]
+    parts += ["--early", f"{a.early:g}", "--late", f"{a.late:g}", "--out", q(str(a.out))]
     return " ".join(parts)
 
 
 def _cmd_score(a) -> int:
     from ..detection.score import score_recordings
     s = score_recordings(a.urdf, a.params, a.recordings, labels=a.labels, compare=a.compare,
-                         sign=a.compare_sign, late=a.late, out_dir=a.out, plot=not a.no_plot,
+                         sign=a.compare_sign, late=a.late, early=a.early, out_dir=a.out, plot=not a.no_plot,
                          command=_command_line(a))
     n = sum(p["touches"] for p in s["episodes"]["per_recording"])
     print(f"{n} labelled touches in {len(s['recordings'])} recording(s)")
@@ -45,6 +45,9 @@ def register(sub) -> None:
     p.add_argument("--compare-sign", choices=("auto", "1", "-1"), default="auto",
                    help="sign applied to the comparison column for plots and report (auto: that of its "
                         "correlation with the residual; Franka's tau_ext is -1); detection uses |x|")
+    p.add_argument("--early", type=float, default=0.1,
+                   help="a flag rising up to this long [s] before a touch's first labelled sample finds it (0.1; "
+                        "a label may lag the contact)")
     p.add_argument("--late", type=float, default=0.3,
                    help="a flag rising up to this long [s] after a touch's last labelled sample finds it (0.3)")
     p.add_argument("--out", required=True, help="output folder (score.md, score.json, plots)")

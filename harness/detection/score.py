@@ -4,10 +4,12 @@ A touch is a labelled interval [a, b] (the first and last labelled sample: runs 
 column, or an events file). A flag (per joint, N x n booleans) is scored per touch and per event:
 
 * a touch is **found** when some joint's flag *rises* (false -> true) at a sample in its window
-  [a, b + late]; its **delay** is that first rise minus a (the label's start). A touch during which
-  a flag raised earlier is still up, without a new rise, is **covered**, not found: on an arm
-  holding a pose a flag that never falls says nothing about the next touch;
-* an **event** is a run of the any-joint flag; a **false event** is one that overlaps no window.
+  [a - early, b + late]; its **delay** is that first rise minus a (the label's start; negative when
+  the flag rose before the glove sensed the touch). A touch during which a flag raised earlier is
+  still up, without a new rise, is **covered**, not found: on an arm holding a pose a flag that never
+  falls says nothing about the next touch;
+* an **event** is a run of the any-joint flag; a **false event** is one that starts outside every
+  window (a flag raised with no touch, whatever it overlaps later).
 
 The same rules score a comparison column (e.g. the robot's own external-torque estimate,
 ``tau_ext_vendor[1..n]``): its flag is max_j |x_j| > c, at the lowest c free of false events over
@@ -27,6 +29,7 @@ import numpy as np
 from ..errors import UserError
 
 LATE = 0.3     # [s] a flag rising up to this long after a touch's last labelled sample still finds it
+EARLY = 0.1    # [s] ... and up to this long before its first (the label may lag the contact)
 
 
 def label_intervals(t: np.ndarray, label: np.ndarray) -> np.ndarray:
@@ -62,11 +65,11 @@ def read_events_file(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def windows_mask(t: np.ndarray, touches: np.ndarray, late: float) -> np.ndarray:
-    """(N,) samples inside some touch's window [a, b + late]."""
+def windows_mask(t: np.ndarray, touches: np.ndarray, late: float, early: float = EARLY) -> np.ndarray:
+    """(N,) samples inside some touch's window [a - early, b + late]."""
     m = np.zeros(len(t), bool)
     for a, b in touches:
-        m |= (t >= a) & (t <= b + late)
+        m |= (t >= a - early) & (t <= b + late)
     return m
 
 
@@ -109,7 +112,7 @@ def _none(x: float):
 
 
 def score_flags(t: np.ndarray, flags: np.ndarray, touches: np.ndarray, late: float = LATE,
-                recording: str = "") -> Score:
+                recording: str = "", early: float = EARLY) -> Score:
     """Score ``flags`` (N, n) or (N,) against ``touches`` (k, 2) (module docstring)."""
     f = np.asarray(flags, bool)
     f = f[:, None] if f.ndim == 1 else f
@@ -118,8 +121,8 @@ def score_flags(t: np.ndarray, flags: np.ndarray, touches: np.ndarray, late: flo
     anyf = f.any(axis=1)
     s = Score(touches=len(touches))
     for a, b in touches:
-        inw = (rise_t >= a) & (rise_t <= b + late)
-        up = bool(anyf[(t >= a) & (t <= b + late)].any())
+        inw = (rise_t >= a - early) & (rise_t <= b + late)
+        up = bool(anyf[(t >= a) & (t <= b)].any())
         item = {"recording": recording, "start": float(a), "end": float(b), "found": bool(inw.any()),
                 "covered": bool(up and not inw.any()), "delay_s": None}
         if inw.any():
@@ -132,24 +135,25 @@ def score_flags(t: np.ndarray, flags: np.ndarray, touches: np.ndarray, late: flo
     ev = runs(anyf)
     s.events = len(ev)
     for i, j in ev:
-        if not any(t[i] <= b + late and t[j] >= a for a, b in touches):
+        if not any(a - early <= t[i] <= b + late for a, b in touches):
             s.false_events.append({"recording": recording, "start": float(t[i]), "end": float(t[j])})
     return s
 
 
-def lowest_clean_level(t: np.ndarray, x: np.ndarray, touches: np.ndarray, late: float = LATE) -> float:
-    """The lowest c at and above which max_j |x_j| > c raises no false event: the largest value m_k
-    of a sample outside every window whose run of {m >= m_k} reaches no window sample (0 if none)."""
+def lowest_clean_level(t: np.ndarray, x: np.ndarray, touches: np.ndarray, late: float = LATE,
+                       early: float = EARLY) -> float:
+    """The lowest c at and above which max_j |x_j| > c raises no false event (an event starting
+    outside every window): the largest value m_k of a sample outside every window whose run of
+    {m >= m_k} does not reach back into a window (0 if none)."""
     m = np.abs(np.asarray(x, float)).reshape(len(t), -1).max(axis=1)
-    inside = windows_mask(t, touches, late)
+    inside = windows_mask(t, touches, late, early)
     best = 0.0
     for g0, g1 in runs(~inside):
         seg = m[g0:g1 + 1]
-        # the lowest value on the way from each sample to the window on either side (-inf: none there)
+        # the lowest value on the way back from each sample to the window before it (-inf: none);
+        # a run above c that reaches back into a window started there, inside it
         left = np.minimum.accumulate(np.concatenate([[m[g0 - 1] if g0 > 0 else -np.inf], seg]))[1:]
-        right = np.minimum.accumulate(np.concatenate([[m[g1 + 1] if g1 + 1 < len(m) else -np.inf],
-                                                      seg[::-1]]))[1:][::-1]
-        bad = (left < seg) & (right < seg)
+        bad = left < seg
         if bad.any():
             best = max(best, float(seg[bad].max()))
     return best
@@ -167,17 +171,17 @@ class Scored:
     compare: np.ndarray | None = None       # (N, n) comparison column (sign applied)
 
 
-def score_all(items: list[Scored], late: float = LATE) -> dict:
+def score_all(items: list[Scored], late: float = LATE, early: float = EARLY) -> dict:
     """Per flag ("episodes", "latched", "compare"): pooled Score and per-recording Scores; the
     compare column at its lowest level free of false events over all items."""
     out: dict = {}
     for key, attr in (("episodes", "episode"), ("latched", "collision")):
         if all(getattr(it, attr) is not None for it in items):
-            per = [score_flags(it.time, getattr(it, attr), it.touches, late, it.name) for it in items]
+            per = [score_flags(it.time, getattr(it, attr), it.touches, late, it.name, early) for it in items]
             out[key] = {"pooled": _pool(per), "per_recording": per}
     if items and all(it.compare is not None for it in items):
-        level = max(lowest_clean_level(it.time, it.compare, it.touches, late) for it in items)
-        per = [score_flags(it.time, np.abs(it.compare) > level, it.touches, late, it.name) for it in items]
+        level = max(lowest_clean_level(it.time, it.compare, it.touches, late, early) for it in items)
+        per = [score_flags(it.time, np.abs(it.compare) > level, it.touches, late, it.name, early) for it in items]
         out["compare"] = {"pooled": _pool(per), "per_recording": per, "level": level}
     return out
 
@@ -297,11 +301,12 @@ def lines(result: dict, compare_name: str | None) -> list[str]:
 
 
 def markdown(result: dict, command: str, compare_name: str | None, late: float, sign: float | None,
-             corr: float | None, settings: str) -> str:
+             corr: float | None, settings: str, early: float = EARLY) -> str:
     L = ["# Detections scored against labelled touches", "", f"Command: `{command}`", "", settings, "",
-         (f"A touch is found when a flag rises (on any joint) between the label's start and {late:g} s after "
-          "its end; delay = that rise - the label's start. Covered: a flag raised earlier is still up, no new "
-          "rise (not found). An event is a run of the any-joint flag; a false event overlaps no touch."), ""]
+         (f"A touch is found when a flag rises (on any joint) in its window, from {early:g} s before the "
+          f"label's start to {late:g} s after its end; delay = that rise - the label's start. Covered: a flag "
+          "raised earlier is still up during the touch, no new rise (not found). An event is a run of the "
+          "any-joint flag; a false event starts outside every window."), ""]
     if compare_name is not None:
         L += [(f"`{compare_name}`: flagged where max_j |x_j| > level, at its lowest level free of false events "
                f"over all recordings scored (chosen with the labels). Sign applied {sign:+g} (correlation of "
@@ -326,16 +331,17 @@ def markdown(result: dict, command: str, compare_name: str | None, late: float, 
 
 
 def score_recordings(urdf, params, paths: list[str], *, labels: str, compare: str | None = None,
-                     sign: str = "auto", late: float = LATE, out_dir=None, plot: bool = True,
-                     command: str = "") -> dict:
+                     sign: str = "auto", late: float = LATE, early: float = EARLY, out_dir=None,
+                     plot: bool = True, command: str = "") -> dict:
     """Run the observer over each recording and score it (and ``compare``) against its touches;
     with ``out_dir``: score.json, score.md and one plot per recording."""
     from cobot_observer_core import load_model
 
     from ..outputs import staged_output, write_json
     from ..recording import observe_recording, read_recording, warn
-    if not (math.isfinite(late) and late >= 0):
-        raise UserError(f"--late must be a time >= 0 s, got {late}")
+    for name, v in (("--late", late), ("--early", early)):
+        if not (math.isfinite(v) and v >= 0):
+            raise UserError(f"{name} must be a time >= 0 s, got {v}")
     model = load_model(urdf, params)
     events = read_events_file(labels) if str(labels).lower().endswith(".json") else None
     recs = [read_recording(p, model.n) for p in paths]
@@ -354,12 +360,12 @@ def score_recordings(urdf, params, paths: list[str], *, labels: str, compare: st
         s, corr = compare_sign(items, [r.r for r in results], sign)
         for it in items:
             it.compare = s * it.compare
-    result = score_all(items, late)
+    result = score_all(items, late, early)
     st = model.settings
     settings = (f"Observer: {st.type}, K_r {np.unique(st.K_r).round(4).tolist()}, filter_tau {st.filter_tau:g} s, "
                 f"rest_bias_time {getattr(st, 'rest_bias_time', 0.0):g} s; thresholds "
                 + ", ".join(f"{j} {v:.3g}" for j, v in zip(model.joint_names, st.thresholds)) + " N·m.")
-    summary = {"command": command, "recordings": [it.name for it in items], "late_s": late,
+    summary = {"command": command, "recordings": [it.name for it in items], "late_s": late, "early_s": early,
                "compare": compare, "compare_sign": s if compare else None, "compare_correlation": corr,
                "settings": settings}
     for key, v in result.items():
@@ -371,7 +377,7 @@ def score_recordings(urdf, params, paths: list[str], *, labels: str, compare: st
     if out_dir is not None:
         with staged_output(out_dir) as stage:
             write_json(stage / "score.json", summary)
-            (stage / "score.md").write_text(markdown(result, command, compare, late, s, corr, settings))
+            (stage / "score.md").write_text(markdown(result, command, compare, late, s, corr, settings, early))
             if plot:
                 level = result.get("compare", {}).get("level")
                 for it, res in zip(items, results):
