@@ -71,7 +71,7 @@ class _Cobs(ctypes.Structure):
         + [(k, _p) for k in ("episode", "episode_above", "out_episode", "out_episode_any")]
         # ABI 6: the rest bias (rest_bias.py)
         + [("rest_bias_time", _d), ("bias_started", _i32)]
-        + [(k, _p) for k in ("rb_limit", "bias", "bias_since", "was_hold", "out_bias")]
+        + [(k, _p) for k in ("rb_limit", "bias", "was_hold", "out_bias")]
     )
 
 
@@ -193,7 +193,7 @@ class CompiledStep:
             bind(f, np.zeros(n))
         for f in ("collision", "contact", "resting", "held", "stalled", "episode", "was_hold"):
             bind(f, np.zeros(n, dtype=bool))
-        for f in ("rb_limit", "bias", "bias_since"):
+        for f in ("rb_limit", "bias"):
             bind(f, np.zeros(n))
         bind("force", np.zeros(3))
         bind("in_prev", np.zeros(3 * n))
@@ -287,8 +287,7 @@ class CompiledStep:
         fs.episode, fs.episode_above = a["episode"].copy(), a["episode_above"].copy()
         obs._changed_at = s.changed_at if s.has_prev else None
         rb = obs.rest_bias
-        rb.bias, rb.since, rb.was_hold = a["bias"].copy(), a["bias_since"].copy(), a["was_hold"].copy()
-        rb.started = bool(s.bias_started)
+        rb.bias, rb.was_hold, rb.started = a["bias"].copy(), a["was_hold"].copy(), bool(s.bias_started)
         obs.bias_used = self.io.bias.copy()
         for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
             setattr(obs.kalman, f, a[f].copy())
@@ -320,8 +319,7 @@ class CompiledStep:
         a["episode_above"][:] = fs.episode_above
         s.changed_at = obs._changed_at if obs._changed_at is not None else 0.0
         rb = obs.rest_bias
-        a["bias"][:], a["bias_since"][:], a["was_hold"][:] = rb.bias, rb.since, rb.was_hold
-        s.bias_started = int(rb.started)
+        a["bias"][:], a["was_hold"][:], s.bias_started = rb.bias, rb.was_hold, int(rb.started)
         self.io.bias[:] = obs.bias_used
         for f in ("p_hat", "P_pp", "P_pd", "P_dd"):
             a[f][:] = getattr(obs.kalman, f)

@@ -347,11 +347,11 @@ class MomentumObserver:
         ok, hold = fs.rest_ok(s, t, self.q_filtered, qdf, q, command)
         r = self.r
         if self.rest_bias_time > 0:
-            self.r = self.rest_bias.residual(r, t, hold, fs.held, fs.episode, self.rest_bias_limit)
+            self.r = self.rest_bias.residual(r, hold, fs.held, fs.episode, self.rest_bias_limit)
             self.bias_used = self.rest_bias.bias.copy()     # the level taken out of this sample's r
         self.collision, self.contact, self.episode = fs.flags(s, t, self.r, ok, hold, qdf, acknowledge)
         if self.rest_bias_time > 0:
-            self.rest_bias.update(r, t, h, hold, self.episode, self.rest_bias_time, self.rest_bias_limit)
+            self.rest_bias.update(r, h, hold, self.episode, self.rest_bias_time, self.rest_bias_limit)
         self.contact_link = contact_link_index(self.contact)
 
     # -- state for FMU get/set state ------------------------------------------------

@@ -294,10 +294,10 @@ int64_t cobs_post(cobs_t *o)
         if (biased) {
             const double L = o->rb_limit[j];
             const double clipped = r_raw < -L ? -L : (r_raw > L ? L : r_raw);
-            if (!o->bias_started || (hold && !o->was_hold[j] && !o->held[j] && !o->episode[j])) {
+            if (!o->bias_started)
                 o->bias[j] = clipped;
-                o->bias_since[j] = t;
-            }
+            else if (hold && !o->was_hold[j] && !o->held[j] && !o->episode[j])
+                o->bias[j] = clipped;
             o->r[j] = r_raw - o->bias[j];
             if (o->out_bias)                   /* the level taken out of this sample's r */
                 o->out_bias[j] = o->bias[j];
@@ -329,14 +329,9 @@ int64_t cobs_post(cobs_t *o)
         o->episode[j] = (uint8_t)(raw || (o->episode[j] && (ep_above || t - o->episode_above[j] < o->release_time - TIME_EPS)));
         o->collision[j] = o->held[j];
         if (biased) {                          /* rest_bias.RestBias.update */
-            if (hold && !o->episode[j] && h > 0.0) {
-                /* the running mean since the start / rest onset until it is slower than rest_bias_time */
+            if (hold && !o->episode[j]) {
                 const double L = o->rb_limit[j];
-                double alpha = h / ((t - o->bias_since[j]) + h);
-                const double slow = -expm1(-h / o->rest_bias_time);
-                if (slow > alpha)
-                    alpha = slow;
-                const double moved = o->bias[j] + alpha * (r_raw - o->bias[j]);
+                const double moved = o->bias[j] + (-expm1(-h / o->rest_bias_time)) * (r_raw - o->bias[j]);
                 o->bias[j] = moved < -L ? -L : (moved > L ? L : moved);
             }
             o->was_hold[j] = (uint8_t)hold;

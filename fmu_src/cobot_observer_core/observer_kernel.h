@@ -63,7 +63,7 @@ typedef struct {
     double rest_bias_time;
     int32_t bias_started;
     const double *rb_limit;
-    double *bias, *bias_since;                 /* since: time of the start or the last rest onset */
+    double *bias;
     uint8_t *was_hold;
     double *out_bias;
 } cobs_t;

@@ -244,12 +244,12 @@ def flags_with_rest_bias(obs: MomentumObserver, t, r_raw, qf, qdf, q, command, l
         cmd = None if command is None else (command[0][k], command[1][k])
         ok, hold = fs.rest_ok(s, t[k], qf[k], qdf[k], q[k], cmd)
         out["hold"][k] = hold
-        e[k] = bias.residual(r_raw[k], t[k], hold, fs.held, fs.episode, obs.rest_bias_limit)
+        e[k] = bias.residual(r_raw[k], hold, fs.held, fs.episode, obs.rest_bias_limit)
         b[k] = bias.bias
         out["col"][k], out["con"][k], out["ep"][k] = fs.flags(s, t[k], e[k], ok, hold, qdf[k])
         widen[k] = fs.widen
         if s.standstill_velocity > 0:
             w[k] = np.where(ok, standstill_weight(qdf[k], s.standstill_velocity), 0.0)
-        bias.update(r_raw[k], t[k], t[k] - t[k - 1] if k else 0.0, hold, out["ep"][k], obs.rest_bias_time,
+        bias.update(r_raw[k], t[k] - t[k - 1] if k else 0.0, hold, out["ep"][k], obs.rest_bias_time,
                     obs.rest_bias_limit)
     return out["col"], out["con"], widen, w, out["ep"], e, b, out["hold"], bias

@@ -13,9 +13,7 @@ e = r - b instead of r, b the joint's rest level (per joint, |b| <= ``rest_bias_
   b restarts at its residual then;
 * **adaptation**: while the joint holds a pose and no contact episode is up on it, b follows the
   raw residual r with time constant T_b: a slow drift, and the level friction holds after a touch
-  once the touch's episode has ended, are absorbed; a touch rises far faster than T_b. Right after
-  the start or a rest onset b is the running mean of r since then (step weight h / (age + h), age
-  the time since), until that is slower than T_b: one sample's noise does not set the level;
+  once the touch's episode has ended, are absorbed; a touch rises far faster than T_b;
 * b is frozen while the joint moves (does not hold a pose), while its contact episode is up (a
   contact that holds the residual above the threshold, a clamp, stays flagged for as long as it
   lasts) and on faulty samples.
@@ -44,7 +42,7 @@ def rate(h: float, T: float) -> float:
 class RestBias:
     """Per-joint rest bias state (module docstring)."""
 
-    STATE = ("bias", "since", "was_hold", "started")
+    STATE = ("bias", "was_hold", "started")
 
     def __init__(self, n: int):
         self.n = n
@@ -53,43 +51,38 @@ class RestBias:
     def reset(self) -> None:
         n = self.n
         self.bias = np.zeros(n)
-        self.since = np.zeros(n)          # time of the start or the last rest onset
         self.was_hold = np.ones(n, bool)  # (no rest onset at the first sample: the start sets b)
         self.started = False
 
     def restart(self) -> None:
         """After a restart: b is kept (the restarted residual cannot tell what changed)."""
-        bias, since, started = self.bias.copy(), self.since.copy(), self.started
+        bias, started = self.bias.copy(), self.started
         self.reset()
-        self.bias, self.since, self.started = bias, since, started
+        self.bias, self.started = bias, started
 
-    def residual(self, r, t: float, hold, held, episode, limit) -> np.ndarray:
-        """e = r - b for the sample at time t; first the start and the rest onsets (``held``,
-        ``episode``: the flags of the sample before)."""
+    def residual(self, r, hold, held, episode, limit) -> np.ndarray:
+        """e = r - b for this sample; first the start and the rest onsets (``held``, ``episode``:
+        the flags of the sample before)."""
         if not self.started:
             self.bias = np.clip(r, -limit, limit)
-            self.since = np.full(self.n, t)
             self.started = True
         else:
             onset = hold & ~self.was_hold & ~held & ~episode
             self.bias = np.where(onset, np.clip(r, -limit, limit), self.bias)
-            self.since = np.where(onset, t, self.since)
         return r - self.bias
 
-    def update(self, r, t: float, h: float, hold, episode, T_b: float, limit) -> None:
+    def update(self, r, h: float, hold, episode, T_b: float, limit) -> None:
         """After the flags of this sample (``episode``): the adaptation over the step h."""
-        alpha = np.maximum(h / (t - self.since + h), rate(h, T_b)) if h > 0 else np.zeros(self.n)
-        moved = np.clip(self.bias + alpha * (r - self.bias), -limit, limit)
+        moved = np.clip(self.bias + rate(h, T_b) * (r - self.bias), -limit, limit)
         self.bias = np.where(hold & ~episode, moved, self.bias)
         self.was_hold = np.array(hold, dtype=bool)
 
     def get_state(self) -> dict:
-        return {"bias": self.bias.tolist(), "since": self.since.tolist(), "was_hold": self.was_hold.tolist(),
-                "started": bool(self.started)}
+        return {"bias": self.bias.tolist(), "was_hold": self.was_hold.tolist(), "started": bool(self.started)}
 
     def set_state(self, d: dict) -> None:
         vals = {}
-        for k in ("bias", "since", "was_hold"):
+        for k in ("bias", "was_hold"):
             v = np.array(d[k], dtype=bool if k == "was_hold" else float)
             if v.shape != (self.n,):
                 raise ValueError(f"rest bias state {k} has shape {v.shape}, expected ({self.n},)")

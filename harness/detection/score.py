@@ -366,7 +366,7 @@ def score_recordings(urdf, params, paths: list[str], *, labels: str, compare: st
                 f"rest_bias_time {getattr(st, 'rest_bias_time', 0.0):g} s; thresholds "
                 + ", ".join(f"{j} {v:.3g}" for j, v in zip(model.joint_names, st.thresholds)) + " N·m.")
     summary = {"command": command, "recordings": [it.name for it in items], "late_s": late, "early_s": early,
-               "compare": compare, "compare_sign": s if compare else None, "compare_correlation": corr,
+               "compare_column": compare, "compare_sign": s if compare else None, "compare_correlation": corr,
                "settings": settings}
     for key, v in result.items():
         summary[key] = {"pooled": v["pooled"].summary(), "per_recording": [p.summary() for p in v["per_recording"]],

@@ -288,23 +288,20 @@ def _calibrated(model: ArmModel, cal: Calibration, contact_thresholds=None) -> A
 def _stepped_bias(o: ObserverResult, t: np.ndarray, k0: np.ndarray, idx: np.ndarray, r_step: np.ndarray,
                   T_b: float, limit: np.ndarray) -> np.ndarray:
     """(onsets, W, n): the rest bias the flags use over each window of the run with the step (raw
-    residual ``r_step``), by rest_bias.RestBias's recursion before any flag: rest onsets, the
-    adaptation where the joint holds a pose (the running mean since the start or the last onset until
-    that is slower than T_b), the limit."""
+    residual ``r_step``), by rest_bias.RestBias's recursion before any flag: rest onsets, the slow path
+    where the joint holds a pose, the limit."""
     m, W, n = r_step.shape
-    hold = o.hold
-    fresh = np.vstack([np.ones((1, n), bool), hold[1:] & ~hold[:-1]])     # the start, rest onsets
-    last = np.maximum.accumulate(np.where(fresh, np.arange(len(t))[:, None], 0), axis=0)
-    since = t[last]                                         # (N, n)
-    onset = fresh[idx] & (idx > 0)[:, :, None]
+    hold = o.hold[idx]                                      # (onsets, W, n)
+    prev = o.hold[np.maximum(idx - 1, 0)]
+    onset = hold & ~prev & (idx > 0)[:, :, None]
     out = np.zeros((m, W, n))
     b = o.bias[k0].copy()                                   # the bias in use at the onset (before its update)
     for i in range(W):
         if i > 0:                                           # the update after the sample before
             kp = idx[:, i - 1]
             h = (t[kp] - t[kp - 1])[:, None]
-            alpha = np.maximum(h / (t[kp][:, None] - since[kp] + h), -np.expm1(-h / T_b))
-            b = np.where(hold[kp], np.clip(b + alpha * (r_step[:, i - 1] - b), -limit, limit), b)
+            alpha = -np.expm1(-h / T_b)
+            b = np.where(hold[:, i - 1], np.clip(b + alpha * (r_step[:, i - 1] - b), -limit, limit), b)
         b = np.where(onset[:, i], np.clip(r_step[:, i], -limit, limit), b)
         out[:, i] = b
     return out

@@ -76,7 +76,7 @@ typedef struct {
     double G[N], M[N * N], ctq[N];
     uint8_t episode[N];
     double episode_above[N];
-    double rb_limit[N], bias[N], bias_since[N];    /* rest bias: its limit in use, its level, since */
+    double rb_limit[N], bias[N];     /* rest bias: its limit in use, its level */
     uint8_t was_hold[N];
     double filter_tau;               /* the prefilter's time constant in use */
     double last_time;                /* t + h of the last completed doStep (fmi2LastSuccessfulTime) */
@@ -161,7 +161,7 @@ static void bind(inst_t *o)
     k->episode = s->episode; k->episode_above = s->episode_above;
     k->out_episode = s->bools + VR_CONTACT_EPISODE;
     k->out_episode_any = s->bools + VR_CONTACT_EPISODE_ANY;
-    k->rb_limit = s->rb_limit; k->bias = s->bias; k->bias_since = s->bias_since; k->was_hold = s->was_hold;
+    k->rb_limit = s->rb_limit; k->bias = s->bias; k->was_hold = s->was_hold;
     k->out_bias = s->reals + VR_REST_BIAS;
 }
 
@@ -214,7 +214,7 @@ static void observer_reset(state_t *s, int keep_latch)
     Z(force); Z(in_prev); Z(anchor); Z(rest_since); Z(widen_now);
     Z(p_hat); Z(P_pp); Z(P_pd); Z(P_dd); Z(episode);
     if (!keep_latch) {                       /* rest_bias.RestBias.restart keeps the level */
-        Z(bias); Z(bias_since);
+        Z(bias);
         k->bias_started = 0;
     }
 #undef Z
