@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     for case, (tune_on, score_on) in SPLITS.items():
         for variant, extra in VARIANTS.items():
-            s = run_case(a.out / case / variant, tune_on, score_on, extra, plots=(case == "all"))
+            s = run_case(a.out / case / variant, tune_on, score_on, extra, plots=(case == "all" and variant == "plain"))
             print(f"[{time.time() - t0:.0f} s] {case} {variant}:", *s["lines"], sep="\n  ", flush=True)
             key = "transfer" if case.startswith("transfer") else case
             results.setdefault(key, {}).setdefault(variant, []).append(s)
