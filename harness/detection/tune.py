@@ -370,16 +370,22 @@ def evaluate(urdf, params: Params, setting: Setting, observer: dict, recs: list[
 def departures(model: ArmModel, recs: list[Recording]) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Per recording and joint: how far the residual leaves its own rest level, max |e - median e|
     (e: the residual less the level it starts at, i.e. the rest bias frozen after the start and the
-    rest onsets, no thresholds; a static offset, whatever the pose, is 0, a transient its size), the
-    largest |r| (no bias), and e itself."""
+    rest onsets, no thresholds; a static offset, whatever the pose, is 0, a transient its size; the
+    observer's own start left out), the largest |r| (no bias), and e itself."""
     s = model.settings
     probe = unflagged(dataclasses.replace(model, settings=dataclasses.replace(s, rest_bias_time=1e12)))
     dep, peak, es = [], [], []
     for r in recs:
         res = observe_recording(probe, r)
         e = res.r
-        dep.append(np.abs(e - np.median(e, axis=0)).max(axis=0))
         peak.append(np.abs(e + res.bias).max(axis=0))
+        # the start is left out: the observer takes the arm at rest from its first sample's raw torque,
+        # and e then settles from that sample's noise to the filtered level (not a contact); it is left
+        # for standstill_dwell (the time the flags wait before trusting a rest), at most half the recording
+        skip = min(s.standstill_dwell, 0.5 * (r.time[-1] - r.time[0]))
+        keep = r.time >= r.time[0] + skip
+        e = np.where(keep[:, None], e, np.median(e[keep], axis=0))    # the start at the rest level
+        dep.append(np.abs(e - np.median(e, axis=0)).max(axis=0))
         es.append(e)
     return np.array(dep), np.array(peak), es
 
