@@ -13,8 +13,9 @@ each, a label column and the robot's own estimate ``tau_ext_vendor[1..7]``), nom
    the scored recordings (chosen with their labels: the vendor's best case).
 
 Cases, each with the rest bias (``--rest-bias 1``) and without: ``all`` (tuned on the touch-free
-parts of all four, scored on all four: poses seen, touches not) and the pose transfer (tuned on two
-recordings, scored on the other two, both ways; pooled over the four scored recordings).
+parts of all four, scored on all four: poses seen, touches not), the pose transfer (tuned on two
+recordings, scored on the other two, both ways; pooled over the four scored recordings) and leave one
+out (``loo``: tuned on three, scored on the fourth, each in turn; pooled).
 """
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 RECS = ("link2_f4.csv", "link4_d5.csv", "link5_c6.csv", "link7_a5.csv")
 SPLITS = {"all": (RECS, RECS),
           "transfer_24_to_57": (RECS[:2], RECS[2:]),
-          "transfer_57_to_24": (RECS[2:], RECS[:2])}
+          "transfer_57_to_24": (RECS[2:], RECS[:2]),
+          **{f"loo_{r.split('_')[0]}": (tuple(x for x in RECS if x != r), (r,)) for r in RECS}}
 VARIANTS = {"bias": ["--rest-bias", "1"], "plain": []}
 
 
@@ -90,7 +92,7 @@ def main(argv=None) -> int:
         for variant, extra in VARIANTS.items():
             s = run_case(a.out / case / variant, tune_on, score_on, extra, plots=(case == "all" and variant == "plain"))
             print(f"[{time.time() - t0:.0f} s] {case} {variant}:", *s["lines"], sep="\n  ", flush=True)
-            key = "transfer" if case.startswith("transfer") else case
+            key = case.split("_")[0]
             results.setdefault(key, {}).setdefault(variant, []).append(s)
     table = summary_table(results)
     (a.out / "summary.json").write_text(json.dumps(
