@@ -22,14 +22,15 @@ from cobot_observer.cli.main import main as cli
 DATA = REPO.parent / "shared" / "data"
 ROOT = DATA / "panda_touches"
 RECS = ("link2_f4.csv", "link4_d5.csv", "link5_c6.csv", "link7_a5.csv")
-pytestmark = pytest.mark.skipif(not all((ROOT / r).is_file() for r in RECS), reason="panda_touches data absent")
+pytestmark = pytest.mark.skipif(not all((ROOT / r).is_file() for r in RECS),
+                                reason="panda_touches data absent")
 
 
 def _tune_and_score(tmp, tune_on, score_on) -> dict:
     urdf, events = str(DATA / "panda_gaz" / "panda.urdf"), str(ROOT / "events.json")
     p = tmp / "tuned.json"
-    assert cli(["calibrate", "--urdf", urdf, *[str(ROOT / r) for r in tune_on], "--tune", "--touch-free", events,
-                "--out", str(p)]) == 0
+    assert cli(["calibrate", "--urdf", urdf, *[str(ROOT / r) for r in tune_on], "--tune",
+                "--touch-free", events, "--out", str(p)]) == 0
     assert cli(["score", "--urdf", urdf, "--params", str(p), *[str(ROOT / r) for r in score_on], "--labels",
                 events, "--compare", "tau_ext_vendor", "--out", str(tmp / "score"), "--no-plot"]) == 0
     return json.loads((tmp / "score" / "score.json").read_text())
@@ -63,8 +64,8 @@ def test_pose_transfer_finds_as_many_touches_as_the_vendor(transfer):
     assert ob["touches"] == vd["touches"] == 31 and ob["found"] >= vd["found"] and vd["false_events"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="pose transfer: false events, and a later median delay than the vendor's, "
-                                       "on poses not tuned on (docs/panda_touches; the issue: <= 1 in 12)")
+@pytest.mark.xfail(strict=True, reason="pose transfer: false events, and a later median delay than the "
+                                       "vendor's, on poses not tuned on (docs/panda_touches; the issue: <= 1 in 12)")
 def test_pose_transfer_meets_the_issue_standard(transfer):
     _check_vs_vendor(transfer)
     assert transfer["episodes"]["pooled"]["false_events"] * 12 / 2 <= 1

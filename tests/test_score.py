@@ -35,7 +35,7 @@ def test_found_covered_early_and_false_events(rate):
     t = _time(10.0, rate, 1)
     touches = np.array([[1.0, 1.3], [3.0, 3.3], [5.0, 5.3], [7.0, 7.3]])
     j0 = _flag(t, (1.05, 1.4))            # found, delay 0.05
-    j1 = _flag(t, (2.95, 3.2),            # rises 0.05 s before the label (within early 0.1): found, delay -0.05
+    j1 = _flag(t, (2.95, 3.2),            # rises 0.05 s before the label (early 0.1): found, delay -0.05
                (4.5, 5.6),                # rises outside every window, still up at touch 3: false + covered
                (8.5, 8.6))                # a false event
     # touch 4 (7.0-7.3): nothing -> missed

@@ -46,7 +46,8 @@ def _force(t: float) -> float:
 @pytest.fixture(scope="module")
 def plant_touches(tmp_path_factory):
     d = load_params(REPO / "models" / "cobot6r" / "plant_stick_slip.json").to_dict()
-    d["effects"].append({"effect": "payload", "joint": None, "parameters": {"mass": 1.0, "com": [0, 0, 0.05]}})
+    payload = {"effect": "payload", "joint": None, "parameters": {"mass": 1.0, "com": [0, 0, 0.05]}}
+    d["effects"].append(payload)
     truth = load_model(URDF, params_from_dict(d, "truth"))
     nominal = load_model(URDF, REPO / "models" / "cobot6r" / "params.json")
     out = tmp_path_factory.mktemp("plant_touches")
@@ -67,7 +68,8 @@ def plant_touches(tmp_path_factory):
 def _tune_and_score(root, tune_on, score_on, tmp) -> dict:
     ev = str(root / "events.json")
     p = tmp / "tuned.json"
-    assert cli(["calibrate", "--urdf", str(URDF), "--params", str(REPO / "models" / "cobot6r" / "params.json"),
+    nominal = str(REPO / "models" / "cobot6r" / "params.json")
+    assert cli(["calibrate", "--urdf", str(URDF), "--params", nominal,
                 *[str(root / f) for f in tune_on], "--tune", "--touch-free", ev, "--out", str(p)]) == 0
     assert cli(["score", "--urdf", str(URDF), "--params", str(p), *[str(root / f) for f in score_on],
                 "--labels", ev, "--out", str(tmp / "score"), "--no-plot"]) == 0
@@ -82,7 +84,8 @@ def test_poses_seen_every_touch_found_no_false_event(plant_touches, tmp_path):
 
 @pytest.fixture(scope="module")
 def transfer(plant_touches, tmp_path_factory):
-    return _tune_and_score(plant_touches, ["pose0.csv", "pose2.csv"], ["pose1.csv"], tmp_path_factory.mktemp("t"))
+    return _tune_and_score(plant_touches, ["pose0.csv", "pose2.csv"], ["pose1.csv"],
+                           tmp_path_factory.mktemp("t"))
 
 
 @pytest.mark.xfail(strict=True, reason="pose transfer: the unseen pose's static offset (unmodelled payload) "

@@ -66,7 +66,8 @@ def pooled(scores: list[dict], key: str) -> dict:
 
 
 def summary_table(results: dict[str, dict[str, list[dict]]]) -> list[str]:
-    rows = ["| case | rest bias | flag | found | false events | median delay [ms] |", "|---|---|---|---|---|---|"]
+    rows = ["| case | rest bias | flag | found | false events | median delay [ms] |",
+            "|---|---|---|---|---|---|"]
     for case, by_variant in results.items():
         for variant, scores in by_variant.items():
             for key, name in (("episodes", "contact episodes"), ("latched", "latched collision"),
@@ -76,7 +77,8 @@ def summary_table(results: dict[str, dict[str, list[dict]]]) -> list[str]:
                 p = pooled(scores, key)
                 d = "–" if p["median_delay_ms"] is None else f"{p['median_delay_ms']:.0f}"
                 vb = "–" if key == "compare" else ("1 s" if variant == "bias" else "off")
-                rows.append(f"| {case} | {vb} | {name} | {p['found']}/{p['touches']} | {p['false_events']} | {d} |")
+                rows.append(f"| {case} | {vb} | {name} | {p['found']}/{p['touches']} | {p['false_events']} "
+                            f"| {d} |")
     return rows
 
 
@@ -90,7 +92,8 @@ def main(argv=None) -> int:
     t0 = time.time()
     for case, (tune_on, score_on) in SPLITS.items():
         for variant, extra in VARIANTS.items():
-            s = run_case(a.out / case / variant, tune_on, score_on, extra, plots=(case == "all" and variant == "plain"))
+            s = run_case(a.out / case / variant, tune_on, score_on, extra,
+                         plots=(case == "all" and variant == "plain"))
             print(f"[{time.time() - t0:.0f} s] {case} {variant}:", *s["lines"], sep="\n  ", flush=True)
             key = case.split("_")[0]
             results.setdefault(key, {}).setdefault(variant, []).append(s)
