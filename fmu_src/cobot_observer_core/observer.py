@@ -43,12 +43,16 @@ Flags (flags.py): |r_i| above threshold_i, widened at rest by the static frictio
 the model can explain (only for a joint really at rest: commanded there, or resting
 for ``standstill_dwell`` without being pushed), latched while |r_i| stays above the
 un-widened contact threshold and for ``hold_time`` after; every collision flag and
-``fault`` are asserted for a sample whose time does not advance (a repeat of the last
-sample with the same inputs is only skipped). After time went backwards the observer
-restarts at the next sample that is later than the faulty one.
+``fault`` are asserted for a sample whose time does not advance or is not finite (a repeat
+of the last sample with the same inputs is only skipped), and for stale inputs: q, qd, tau
+bit-identical for ``stale_input_time`` s or longer while time advances (a frozen sensor or
+master). After time went backwards the observer restarts at the next sample that is later
+than the faulty one; flags latched then stay raised until acknowledged. Contact episodes
+(flags.py) are the non-latching companion of the collision flags.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,11 +62,12 @@ import numpy as np
 from scipy.signal import lfilter  # noqa: F401  (and the offline path, offline.py, uses it)
 
 from .contact import ForceEstimator, contact_link_index
-from .flags import FlagSettings, FlagState, standstill_weight
+from .flags import TIME_EPS, FlagSettings, FlagState, standstill_weight
 from .filters import DelayLine, LowPass, foh_coefficients, lowpass_offline, same_step
 from .model import ArmModel
 from .observer_kalman import KalmanState, kalman_step
 from .payload_change import momentum_shift, terms_batch
+from .rest_bias import RestBias
 from .sensing import lead
 
 
@@ -84,9 +89,23 @@ class ObserverResult:
     threshold: np.ndarray          # effective collision threshold per sample (N, n)
     contact_link: np.ndarray       # (N,) 1-based most distal joint in contact, 0 = none
     force: np.ndarray | None       # (N, 3) F_hat [N] (NaN where undefined), None if disabled
-    fault: np.ndarray | None = None   # (N,) bool: sample rejected (time not advancing)
+    fault: np.ndarray | None = None   # (N,) bool: sample rejected (time not advancing, stale inputs)
     widening: np.ndarray | None = None  # (N, n) standstill widening applied [N*m]
     rest_weight: np.ndarray | None = None  # (N, n) widening weight 0..1 where at rest (flags.py)
+    episode: np.ndarray | None = None      # (N, n) bool: contact episodes (not latching, flags.py)
+    bias: np.ndarray | None = None         # (N, n) rest bias taken out of r [N*m] (rest_bias.py), None = off
+    bias_state: RestBias | None = None     # the rest bias state after the last sample (kept across a restart)
+    hold: np.ndarray | None = None         # (N, n) bool, with the rest bias: where the joint holds a pose
+
+    @property
+    def episode_any(self) -> np.ndarray | None:
+        return None if self.episode is None else self.episode.any(axis=1)
+
+
+def stale_reason(t: float, changed_at: float, stale_time: float) -> str:
+    """The fault message for stale inputs (the numpy and the compiled step share it)."""
+    return (f"stale inputs: q, qd, tau unchanged since t={changed_at:.6g} s ({t - changed_at:.3g} s >= "
+            f"stale_input_time {stale_time:g} s; a frozen sensor or master?)")
 
 
 class MomentumObserver:
@@ -121,6 +140,10 @@ class MomentumObserver:
         self.command_tolerance = s.standstill_command_tolerance
         self.dwell = s.standstill_dwell
         self.hold_time = s.hold_time
+        self.release_time = s.contact_release_time
+        self.stale_time = s.stale_input_time
+        self.rest_bias_time = s.rest_bias_time          # rest_bias.py; 0 = off
+        self.rest_bias_limit = s.rest_bias_limit.copy()
         self.static_level = model.static_friction_level()
         self.standstill_margin = s.standstill_margin
         self.force_estimator = (ForceEstimator(self.dynamics, s.tcp_frame) if s.force_estimate else None)
@@ -139,14 +162,16 @@ class MomentumObserver:
                        if np.any(d) else None)
         self._u = np.zeros(self._width)
         self.flag_state = FlagState(self.n)
+        self.rest_bias = RestBias(self.n)
         self.reset()
 
     def set_filter_tau(self, tau: float) -> None:
         self.filter = LowPass(tau, self._width)
 
-    def reset(self, keep_origin: bool = False) -> None:
+    def reset(self, keep_origin: bool = False, keep_latch: bool = False) -> None:
         """Fresh state; ``keep_origin``: the restart after a backwards time jump, still the same
-        recording (friction_drift's time keeps counting from its first sample)."""
+        recording (friction_drift's time keeps counting from its first sample); ``keep_latch``:
+        latched flags stay raised until acknowledged (FlagState.restart)."""
         n = self.n
         if not keep_origin:
             self.t_origin = None
@@ -161,18 +186,26 @@ class MomentumObserver:
         self.p_shift = np.zeros(n)          # payload_change: p_after - p_before at the last sample before it
         self._phi_filter: LowPass | None = None   # payload_change: the prefiltered step of the change
         self.r = np.zeros(n)
+        self.bias_used = np.zeros(n)        # rest bias taken out of r at the last sample (FMU output)
         self.tau_f = np.zeros(n)
         self.tau_c_prev: np.ndarray | None = None    # the last corrected torque (compliance rate, lead)
-        self.collision = np.zeros(n, dtype=bool)
         self.contact = np.zeros(n, dtype=bool)
+        self.episode = np.zeros(n, dtype=bool)
         self.qd_filtered = np.zeros(n)
         self.q_filtered = np.zeros(n)
         self.contact_link = 0
         self.force = np.zeros(3)
         self.fault = False
         self.fault_reason = ""
-        self.flag_state.reset()
+        if keep_latch:
+            self.flag_state.restart()
+            self.rest_bias.restart()
+        else:
+            self.flag_state.reset()
+            self.rest_bias.reset()
+        self.collision = self.flag_state.held.copy()
         self._last_inputs: np.ndarray | None = None
+        self._changed_at: float | None = None       # first sample of the current identical inputs
         self._restart_after: float | None = None
         self._h = None
         self._e = self._g = None
@@ -194,22 +227,26 @@ class MomentumObserver:
 
     def flag_settings(self) -> FlagSettings:
         return FlagSettings(self.thresholds, self.contact_thresholds, self._margin, self.standstill_velocity,
-                            self.position_tolerance, self.dwell, self.hold_time, self.command_tolerance)
+                            self.position_tolerance, self.dwell, self.hold_time, self.command_tolerance,
+                            self.release_time)
 
     # -- time checks (the FMU's numpy path and the compiled path share them) -------------
     def time_check(self, t: float, inputs: np.ndarray) -> str:
         """"" to process the sample of time t, "skip" for a repeat of the last sample with the
-        same inputs, else the fault's reason (time not advancing). After a backwards jump the
-        observer restarts at the next sample that is later than the faulty one."""
+        same inputs, else the fault's reason (time not finite or not advancing, stale inputs).
+        After a backwards jump the observer restarts at the next sample that is later than the
+        faulty one (latched flags stay raised until acknowledged)."""
+        if not np.isfinite(t):
+            return f"time {t} is not finite (sample dropped)"
         if self._restart_after is not None:
             if t > self._restart_after:
-                self.reset(keep_origin=True)
+                self.reset(keep_origin=True, keep_latch=True)
                 return ""
             why = f"time {t} s is not after the previous sample's {self._restart_after} s"
             self._restart_after = t
             return why
         if self.t_prev is None or t > self.t_prev:
-            return ""
+            return self.stale_check(t, inputs)
         if t == self.t_prev and self._last_inputs is not None and np.array_equal(inputs, self._last_inputs):
             return "skip"
         if t < self.t_prev:
@@ -217,6 +254,14 @@ class MomentumObserver:
             return (f"time went backwards: {t} s after {self.t_prev} s (the observer restarts at "
                     f"the next later sample)")
         return f"repeated time {t} s with different inputs (sample dropped)"
+
+    def stale_check(self, t: float, inputs: np.ndarray) -> str:
+        """"" unless the inputs have been bit-identical since ``stale_input_time`` s or longer
+        (0 = no check): a frozen sensor or master, whose samples cannot show a contact."""
+        if (self.stale_time > 0 and self._changed_at is not None
+                and t - self._changed_at >= self.stale_time - TIME_EPS and np.array_equal(inputs, self._last_inputs)):
+            return stale_reason(t, self._changed_at, self.stale_time)
+        return ""
 
     def fail_safe(self, reason: str) -> None:
         """Assert fault and every collision flag; the observer's state is held."""
@@ -242,6 +287,8 @@ class MomentumObserver:
             self.fail_safe(why)
             return self.r
         self.fault, self.fault_reason = False, ""
+        if self._last_inputs is None or not np.array_equal(inputs, self._last_inputs):
+            self._changed_at = t
         self._last_inputs = inputs
         q_raw = q
         tau_c = self._correct_torque(tau) if self._measurement else tau
@@ -280,6 +327,8 @@ class MomentumObserver:
             net = yt - self.tau_f
         p, b = self._terms(t_rel, h, qf, qdf)
         beta = net + b
+        if self.t_prev is None and self.rest_bias_time > 0:
+            self.r_prime = -beta            # rest bias: the arm taken at rest at its first sample
         if self.type == "kalman":
             if self.t_prev is None:
                 self.kalman.start(p, self.kalman_momentum_noise)
@@ -304,7 +353,7 @@ class MomentumObserver:
         self.r = self.K * self.r_prime
         self.q_filtered = qf.copy()
         command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
-        self._flags(t, qdf, q_raw, command, acknowledge)
+        self._flags(t, h, qdf, q_raw, command, acknowledge)
         if self.force_estimator is not None:
             # F_hat is evaluated while a contact is flagged, 0 otherwise (it only means
             # something then, and it keeps the contact-free step cheap)
@@ -359,14 +408,23 @@ class MomentumObserver:
         """1 at rest, 0 above standstill_velocity, linear in between (threshold widening)."""
         return standstill_weight(qd, self.standstill_velocity)
 
-    def _flags(self, t, qdf, q, command=None, acknowledge=False) -> None:
+    def _flags(self, t, h, qdf, q, command=None, acknowledge=False) -> None:
+        """Flags of self.r = K r'; with the rest bias on, self.r becomes r - b (rest_bias.py)."""
         self.qd_filtered = qdf.copy()
-        self.collision, self.contact = self.flag_state.update(
-            self.flag_settings(), t, self.r, self.q_filtered, qdf, q, command, acknowledge)
+        fs, s = self.flag_state, self.flag_settings()
+        ok, hold = fs.rest_ok(s, t, self.q_filtered, qdf, q, command)
+        r = self.r
+        if self.rest_bias_time > 0:
+            self.r = self.rest_bias.residual(r, hold, fs.held, fs.episode, self.rest_bias_limit)
+            self.bias_used = self.rest_bias.bias.copy()     # the level taken out of this sample's r
+        self.collision, self.contact, self.episode = fs.flags(s, t, self.r, ok, hold, qdf, acknowledge)
+        if self.rest_bias_time > 0:
+            self.rest_bias.update(r, h, hold, self.episode, self.rest_bias_time, self.rest_bias_limit)
         self.contact_link = contact_link_index(self.contact)
 
     # -- state for FMU get/set state ------------------------------------------------
     def get_state(self) -> dict:
+        """Everything the observer holds, settings in use included (JSON-serialisable)."""
         return {"t_prev": self.t_prev, "p_prev": self.p_prev.tolist(),
                 "beta_prev": self.beta_prev.tolist(), "r_prime": self.r_prime.tolist(),
                 "tau_f": self.tau_f.tolist(), "filter": self.filter.get_state(),
@@ -375,11 +433,17 @@ class MomentumObserver:
                 "thresholds": self.thresholds.tolist(),
                 "contact_thresholds": self.contact_thresholds.tolist(),
                 "standstill_margin": self.standstill_margin.tolist(),
+                "timing": [self.position_tolerance, self.command_tolerance, self.dwell, self.hold_time,
+                           self.release_time, self.stale_time],
+                "rest_bias_time": self.rest_bias_time, "rest_bias_limit": self.rest_bias_limit.tolist(),
+                "rest_bias": self.rest_bias.get_state(), "r": self.r.tolist(),
                 "qd_filtered": self.qd_filtered.tolist(), "q_filtered": self.q_filtered.tolist(),
                 "force": self.force.tolist(), "collision": self.collision.tolist(),
-                "contact": self.contact.tolist(), "flags": self.flag_state.get_state(),
+                "contact": self.contact.tolist(), "episode": self.episode.tolist(),
+                "flags": self.flag_state.get_state(),
                 "fault": self.fault, "fault_reason": self.fault_reason,
                 "last_inputs": None if self._last_inputs is None else self._last_inputs.tolist(),
+                "changed_at": self._changed_at,
                 "restart_after": self._restart_after, "t_origin": self.t_origin, "p_shift": self.p_shift.tolist(),
                 "change_filter": None if self._phi_filter is None else self._phi_filter.get_state(),
                 "tau_c_prev": None if self.tau_c_prev is None else self.tau_c_prev.tolist(),
@@ -389,9 +453,47 @@ class MomentumObserver:
                                     self.kalman_disturbance_intensity.tolist()]}
 
     def set_state(self, s: dict) -> None:
-        self.K_r = np.array(s["K_r"]); self.K = np.array(s["K"])
-        self.thresholds = np.array(s["thresholds"])
-        self.contact_thresholds = np.array(s["contact_thresholds"])
+        """Restore :meth:`get_state`; ValueError (nothing changed) for a state of another arm."""
+        n = self.n
+
+        def vec(key, size=n, src=s):
+            v = np.array(src[key], dtype=float)
+            if v.shape != (size,):
+                raise ValueError(f"observer state {key} has shape {v.shape}, expected ({size},)")
+            return v
+        checked = {k: vec(k) for k in ("K_r", "K", "thresholds", "contact_thresholds", "standstill_margin",
+                                       "p_prev", "beta_prev", "r_prime", "tau_f", "q_filtered", "qd_filtered",
+                                       "rest_bias_limit", "r")}
+        rest_bias_time = float(s["rest_bias_time"])
+        if not (math.isfinite(rest_bias_time) and rest_bias_time >= 0) or np.any(checked["rest_bias_limit"] < 0):
+            raise ValueError("observer state: rest_bias_time / rest_bias_limit out of range")
+        bias = RestBias(n)
+        bias.set_state(s["rest_bias"])
+        checked["force"] = vec("force", 3)
+        for k in ("y", "u_prev"):
+            vec(k, 3 * n, s["filter"])
+        if s["last_inputs"] is not None:
+            vec("last_inputs", 3 * n)
+        if s["type"] not in ("momentum", "kalman"):
+            raise ValueError(f"observer state: unknown observer type {s['type']!r}")
+        for k in ("collision", "contact", "episode"):
+            if np.shape(s[k]) != (n,):
+                raise ValueError(f"observer state {k} has shape {np.shape(s[k])}, expected ({n},)")
+        flags = FlagState(n)
+        flags.set_state(s["flags"])
+        kalman = KalmanState(n)
+        kalman.set_state(s["kalman"])
+        for k in ("p_hat", "P_pp", "P_pd", "P_dd"):
+            if getattr(kalman, k).shape != (n,):
+                raise ValueError(f"observer state kalman.{k} does not have {n} values")
+        ksettings = [np.array(v, dtype=float) for v in s["kalman_settings"]]
+        if len(ksettings) != 3 or any(v.shape != (n,) for v in ksettings):
+            raise ValueError("observer state: Kalman settings of another joint count")
+        # validated: take it over
+        self.K_r, self.K = checked["K_r"], checked["K"]
+        self.thresholds, self.contact_thresholds = checked["thresholds"], checked["contact_thresholds"]
+        (self.position_tolerance, self.command_tolerance, self.dwell, self.hold_time, self.release_time,
+         self.stale_time) = (float(x) for x in s["timing"])
         self.compensate = bool(s["compensate"])
         if s["filter_tau"] != self.filter.tau:
             self.set_filter_tau(s["filter_tau"])
@@ -399,30 +501,31 @@ class MomentumObserver:
         if self._delay is not None and s["delay"] is not None:
             self._delay.set_state(s["delay"])
         self.t_prev = s["t_prev"]
-        self.p_prev = np.array(s["p_prev"]); self.beta_prev = np.array(s["beta_prev"])
-        self.r_prime = np.array(s["r_prime"]); self.tau_f = np.array(s["tau_f"])
-        if "type" in s:                 # states taken before observer types existed: momentum
-            self.type = s["type"]
-            self.kalman.set_state(s["kalman"])
-            self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_intensity = (
-                np.array(v, dtype=float) for v in s["kalman_settings"])
-        self.r = self.K * self.r_prime
+        self.p_prev, self.beta_prev = checked["p_prev"], checked["beta_prev"]
+        self.r_prime, self.tau_f = checked["r_prime"], checked["tau_f"]
+        self.type = s["type"]
+        self.kalman = kalman
+        self.kalman_torque_noise, self.kalman_momentum_noise, self.kalman_disturbance_intensity = ksettings
+        self.rest_bias_time, self.rest_bias_limit = rest_bias_time, checked["rest_bias_limit"]
+        self.rest_bias = bias
+        self.r = checked["r"]          # the flagged residual of the last sample (r - b with the rest bias)
         self._h = None
         if s.get("h") is not None:      # the exact coefficients in use when the state was taken
             h = s["h"]
             e, g = foh_coefficients(h, self.K_r)
             self._h, self._e, self._g = h, e, g
             self._A, self._B = (1.0 - e) / h, g - (1.0 - e)
-        self.standstill_margin = np.array(s["standstill_margin"])
-        self.q_filtered = np.array(s["q_filtered"])
-        self.qd_filtered = np.array(s["qd_filtered"])
-        self.force = np.array(s["force"])
+        self.standstill_margin = checked["standstill_margin"]
+        self.q_filtered, self.qd_filtered = checked["q_filtered"], checked["qd_filtered"]
+        self.force = checked["force"]
         self.collision = np.array(s["collision"], dtype=bool)
         self.contact = np.array(s["contact"], dtype=bool)
+        self.episode = np.array(s["episode"], dtype=bool)
         self.contact_link = contact_link_index(self.contact)
-        self.flag_state.set_state(s["flags"])
-        self.fault, self.fault_reason = bool(s["fault"]), s["fault_reason"]
-        self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"])
+        self.flag_state = flags
+        self.fault, self.fault_reason = bool(s["fault"]), str(s["fault_reason"])
+        self._last_inputs = None if s["last_inputs"] is None else np.array(s["last_inputs"], dtype=float)
+        self._changed_at = s["changed_at"]
         self._restart_after = s["restart_after"]
         self.t_origin = s.get("t_origin")
         self.p_shift = np.array(s.get("p_shift", np.zeros(self.n)), dtype=float)

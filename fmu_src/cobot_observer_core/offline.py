@@ -5,7 +5,8 @@ Friction, measurement correction and the prefilter act on whole columns, pinocch
 mapped over the rows (``RigidBodyModel.observer_terms_batch``), the momentum update is a
 first-order recursion (``lfilter`` on uniform steps) and the flags come from
 :func:`.flags.offline_flags`. Time that does not advance splits the recording into
-stretches that each start afresh, as the streaming observer restarts (``time_check``).
+stretches that each start afresh, as the streaming observer restarts (``time_check``);
+stale inputs (``stale_check``) are fault rows the observer steps over.
 """
 from __future__ import annotations
 
@@ -15,11 +16,12 @@ from scipy.signal import lfilter
 from .contact import contact_link_index
 from .errors import InputError
 from .filters import delay_offline, foh_coefficients, lowpass_offline, uniform_steps
-from .flags import offline_flags
+from .flags import TIME_EPS, FlagState, offline_flags, standstill_weight
 from .model import ArmModel
 from .observer import MomentumObserver, ObserverResult
 from .observer_kalman import kalman_offline
 from .sensing import backward_rate, lead
+from .rest_bias import RestBias
 
 
 def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
@@ -43,27 +45,48 @@ def check_inputs(t, q, qd, tau, n: int, *, time_faults: bool = False) -> None:
         raise InputError(f"time must increase strictly: row {k + 1} has t={t[k]} after t={t[k - 1]}")
 
 
-def time_segments(t, inputs) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+def stale_rows(t, inputs, stale_time: float) -> np.ndarray:
+    """Rows whose inputs have been bit-identical for ``stale_time`` s or longer (0: none), as
+    :meth:`MomentumObserver.stale_check` rejects them; for a recording whose time increases."""
+    N = len(t)
+    if stale_time <= 0 or N < 2:
+        return np.zeros(N, bool)
+    same = np.concatenate([[False], np.all(inputs[1:] == inputs[:-1], axis=1)])
+    if not same.any():
+        return np.zeros(N, bool)
+    run_start = np.maximum.accumulate(np.where(~same, np.arange(N), 0))
+    return same & (t - t[run_start] >= stale_time - TIME_EPS)
+
+
+def time_segments(t, inputs, stale_time: float = 0.0) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
     """Split a recording where time does not advance, as :meth:`MomentumObserver.time_check` does.
 
     Returns (segments: row indices each processed from a fresh start, fault rows, skipped rows:
-    exact repeats whose outputs are those of the row before).
+    exact repeats whose outputs are those of the row before). Stale rows (``stale_time``) are
+    faults inside a segment: the observer holds its state over them.
     """
     N = len(t)
     segments, faults, skips = [], [], []
-    cur: list[int] = [0]
-    t_prev, last, restart_after = t[0], 0, None
     if np.all(np.diff(t) > 0):               # the common case, without a Python loop
-        return [np.arange(N)], np.zeros(0, int), np.zeros(0, int)
+        stale = stale_rows(t, inputs, stale_time)
+        return [np.flatnonzero(~stale)], np.flatnonzero(stale), np.zeros(0, int)
+    cur: list[int] = [0]
+    t_prev, last, restart_after, changed_at = t[0], 0, None, t[0]
     for k in range(1, N):
         if restart_after is not None:
             if t[k] > restart_after:         # the observer restarts here
-                restart_after, cur, t_prev, last = None, [k], t[k], k
+                restart_after, cur, t_prev, last, changed_at = None, [k], t[k], k, t[k]
                 continue
             restart_after = t[k]
             faults.append(k)
             continue
         if t[k] > t_prev:
+            same = np.array_equal(inputs[k], inputs[last])
+            if same and stale_time > 0 and t[k] - changed_at >= stale_time - TIME_EPS:
+                faults.append(k)
+                continue
+            if not same:
+                changed_at = t[k]
             cur.append(k)
             t_prev, last = t[k], k
         elif t[k] == t_prev and np.array_equal(inputs[k], inputs[last]):
@@ -86,25 +109,33 @@ def run_offline(model: ArmModel, t, q, qd, tau, *, filter_tau: float | None = No
 
     Vectorised: friction, measurement correction and the prefilter act on whole
     columns; only the pinocchio calls run per sample. ``q_d``, ``qd_d`` (N, n): the commanded
-    motion, if recorded. Rows whose time does not advance are faults (every collision flag
-    set), exact repeats keep the outputs of the row before, as in the streaming observer.
+    motion, if recorded. Rows whose time does not advance and rows of stale inputs are faults
+    (every collision flag set), exact repeats keep the outputs of the row before, as in the
+    streaming observer; flags latched when time went backwards stay raised after the restart.
     """
     t = np.asarray(t, dtype=float)
     q, qd, tau = (np.asarray(x, dtype=float) for x in (q, qd, tau))
     n = model.n
     check_inputs(t, q, qd, tau, n, time_faults=True)
     command = None if q_d is None else (np.asarray(q_d, dtype=float), np.asarray(qd_d, dtype=float))
-    if np.all(np.diff(t) > 0):               # the common case: one stretch, nothing to split
-        return _run_segment(model, t, q, qd, tau, filter_tau, command, t[0])
-    segs, faults, _repeats = time_segments(t, np.hstack([q, qd, tau]))
-    parts = [_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
-                          None if command is None else (command[0][ix], command[1][ix]), t[0]) for ix in segs]
+    stale_time = model.settings.stale_input_time
+    inputs = np.hstack([q, qd, tau])
+    if np.all(np.diff(t) > 0) and not stale_rows(t, inputs, stale_time).any():
+        return _run_segment(model, t, q, qd, tau, filter_tau, command, t[0])   # one stretch
+    segs, faults, _repeats = time_segments(t, inputs, stale_time)
+    parts, latched, bias = [], None, None
+    for ix in segs:
+        parts.append(_run_segment(model, t[ix], q[ix], qd[ix], tau[ix], filter_tau,
+                                  None if command is None else (command[0][ix], command[1][ix]), t[0], latched,
+                                  bias))
+        latched = parts[-1].collision[-1]     # held when the next restart comes
+        bias = parts[-1].bias_state           # the rest bias is kept across a restart
     N = len(t)
     first = parts[0]
     out = {f: (None if getattr(first, f) is None else np.zeros((N,) + getattr(first, f).shape[1:],
                                                                dtype=getattr(first, f).dtype))
            for f in ("r", "collision", "collision_any", "contact", "tau_f", "qd_filtered", "threshold",
-                     "contact_link", "force", "fault", "widening", "rest_weight")}
+                     "contact_link", "force", "fault", "widening", "rest_weight", "episode", "bias", "hold")}
     written = np.zeros(N, bool)
     for ix, res in zip(segs, parts):
         for f, arr in out.items():
@@ -138,9 +169,11 @@ def corrected_signals(model: ArmModel, t, q, qd, tau) -> tuple[np.ndarray, np.nd
     return q, qd, tau_c
 
 
-def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float) -> ObserverResult:
+def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: float,
+                 latched=None, bias: RestBias | None = None) -> ObserverResult:
     """One stretch of strictly increasing time from a fresh observer (``t_origin``: the recording's
-    first time, friction_drift's t = 0, as the streaming observer keeps it across a restart)."""
+    first time, friction_drift's t = 0, as the streaming observer keeps it across a restart;
+    ``latched``: the flags held when it restarted; ``bias``: the rest bias state then)."""
     obs = MomentumObserver(model)
     if filter_tau is not None:
         obs.set_filter_tau(filter_tau)
@@ -168,9 +201,11 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
     p, beta = obs.terms_batch(t, t - t_origin, qf, qdf)      # the changed model after a payload_change
     beta += net
     r_prime = np.zeros((N, n))
+    on_bias = obs.rest_bias_time > 0
+    r0 = -beta[0] if on_bias else None       # rest bias: the arm taken at rest at its first sample
     if obs.type == "kalman":
         r_prime = kalman_offline(t, p, beta, obs.kalman_torque_noise, obs.kalman_momentum_noise,
-                                 obs.kalman_disturbance_intensity)
+                                 obs.kalman_disturbance_intensity, r0)
     elif N > 1:
         h = np.diff(t)
         if uniform_steps(h):
@@ -179,14 +214,25 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
             drive[1:] = ((1.0 - e) * (np.diff(p, axis=0) / h[0] - beta[:-1])
                          - g * np.diff(beta, axis=0))
             for j in range(n):
-                r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
+                if r0 is None:
+                    r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j])
+                else:                        # zi = r'_0 makes y_0 = r'_0 (drive_0 = 0)
+                    r_prime[:, j] = lfilter([1.0], [1.0, -e[j]], drive[:, j], zi=[r0[j]])[0]
         else:
+            if r0 is not None:
+                r_prime[0] = r0
             for k in range(1, N):
                 e, g = foh_coefficients(h[k - 1], obs.K_r)
                 r_prime[k] = (e * r_prime[k - 1] + (1.0 - e) * ((p[k] - p[k - 1]) / h[k - 1] - beta[k - 1])
                               - g * (beta[k] - beta[k - 1]))
     r = r_prime * obs.K
-    col, con, widen, rest_w = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command)
+    b = hold = None
+    if on_bias:
+        col, con, widen, rest_w, episode, r, b, hold, bias = flags_with_rest_bias(obs, t, r, qf, qdf, q_raw,
+                                                                                 command, latched, bias)
+    else:
+        col, con, widen, rest_w, episode = offline_flags(obs.flag_settings(), t, r, qf, qdf, q_raw, command,
+                                                         latched)
     force = None
     link = contact_link_index(con)
     if obs.force_estimator is not None:
@@ -194,7 +240,39 @@ def _run_segment(model: ArmModel, t, q, qd, tau, filter_tau, command, t_origin: 
         for k in np.flatnonzero(link):
             force[k] = obs.force_estimator.estimate(qf[k], r[k] / obs.K, int(link[k]))
     return ObserverResult(t, r, col, col.any(axis=1), con, tau_f, qdf.copy(), obs.thresholds + widen,
-                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w)
+                          np.asarray(link).reshape(N), force, np.zeros(N, bool), widen, rest_w, episode, b, bias,
+                          hold)
+
+
+def flags_with_rest_bias(obs: MomentumObserver, t, r_raw, qf, qdf, q, command, latched, bias):
+    """The flags with the rest bias (rest_bias.py): sample by sample, as the streaming observer
+    (the bias depends on the flags before it). Returns (collision, contact, widening, rest weight,
+    episode, r - b, b, where the joint holds a pose, the bias state at the end)."""
+    N, n = r_raw.shape
+    s = obs.flag_settings()
+    fs = FlagState(n)
+    if latched is not None:                  # a restart: flags latched then stay (FlagState.restart)
+        fs.held = np.asarray(latched, bool).copy()
+        fs.restart()
+    if bias is None:
+        bias = RestBias(n)
+    else:
+        bias.restart()
+    out = {k: np.zeros((N, n), bool) for k in ("col", "con", "ep", "hold")}
+    widen, w, e, b = (np.zeros((N, n)) for _ in range(4))
+    for k in range(N):
+        cmd = None if command is None else (command[0][k], command[1][k])
+        ok, hold = fs.rest_ok(s, t[k], qf[k], qdf[k], q[k], cmd)
+        out["hold"][k] = hold
+        e[k] = bias.residual(r_raw[k], hold, fs.held, fs.episode, obs.rest_bias_limit)
+        b[k] = bias.bias
+        out["col"][k], out["con"][k], out["ep"][k] = fs.flags(s, t[k], e[k], ok, hold, qdf[k])
+        widen[k] = fs.widen
+        if s.standstill_velocity > 0:
+            w[k] = np.where(ok, standstill_weight(qdf[k], s.standstill_velocity), 0.0)
+        bias.update(r_raw[k], t[k] - t[k - 1] if k else 0.0, hold, out["ep"][k], obs.rest_bias_time,
+                    obs.rest_bias_limit)
+    return out["col"], out["con"], widen, w, out["ep"], e, b, out["hold"], bias
 
 
 def _lead(y, u, u_prev, h, lag, filter_tau):
