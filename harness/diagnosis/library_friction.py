@@ -41,17 +41,15 @@ class LoadFriction(Friction):
 
     def design(self, nl):
         mu = float(nl[0])
-        key = round(mu, 12)
-        if key not in self._cache:
-            spec = fx.EFFECTS[self.effect]
-            j, band, mu0 = self.joint, self.ctx.band, float(self.existing().get("mu", 0.0))
+        spec = fx.EFFECTS[self.effect]
+        j, band, mu0 = self.joint, self.ctx.band, float(self.existing().get("mu", 0.0))
 
-            def fun(s):
-                qd, rest = s.qd[:, j], self.ctx.tau_rest(s)[:, j]
-                return (spec.torque_of_rest(qd, {"mu": mu}, rest, band)
-                        - spec.torque_of_rest(qd, {"mu": mu0}, rest, band))[:, None]
-            self._cache[key] = self._one_joint(self.ctx.phys(fun, j))[:, :, 0]
-        return self._cache[key], np.zeros((self.ctx.ds.N, self.ctx.n, 0))
+        def fun(s):
+            qd, rest = s.qd[:, j], self.ctx.tau_rest(s)[:, j]
+            return (spec.torque_of_rest(qd, {"mu": mu}, rest, band)
+                    - spec.torque_of_rest(qd, {"mu": mu0}, rest, band))[:, None]
+        b = self.keyed(round(mu, 12), lambda: self._one_joint(self.ctx.phys(fun, j))[:, :, 0])
+        return b, np.zeros((self.ctx.ds.N, self.ctx.n, 0))
 
     def parameters(self, lin, nl):
         return {"mu": float(nl[0])}

@@ -24,6 +24,8 @@ from .library import Context, build_library
 from .selection import Selection, Selector
 from .signals import Options
 
+#: the effect whose regressor is the model's own transmitted torque (refitted in the written model's frame)
+LOAD = "load_dependent_friction"
 #: Diagnosis groups whose candidate transforms every model torque column (an arm-wide measurement effect)
 ARM_MEASUREMENT = ("delay", "lag")
 
@@ -39,31 +41,58 @@ def in_measurement_frame(ctx: Context, sel: Selection, final: Final, selector: S
 
     The returned Final's prediction is relative to ``ctx.e`` (the nominal model's residual), as before: the
     measurement terms' change of the nominal torque plus the other terms refitted in their frame."""
-    terms = final.fit.terms
-    meas = [t for t in terms if _measurement(t)]
+    meas = [t for t in final.fit.terms if _measurement(t)]
     if not meas:
         return sel, final
+    return refit_around(ctx, sel, final, selector, opt, meas)
+
+
+def in_load_frame(ctx: Context, sel: Selection, final: Final, selector: Selector,
+                  opt: Options) -> tuple[Selection, Final]:
+    """(sel, final) with an accepted load-dependent friction refitted on the transmitted torque of the model
+    it is written into (unchanged without one).
+
+    Its regressor is the modelled transmitted torque (the law solved for it): during the selection that of the
+    nominal model, in the written file that of the model with every other finding. Refitted with the others
+    fixed in the nominal model, the file reproduces the fit exactly (a UR10e shoulder was 0.15 N·m off)."""
+    load = [t for t in final.fit.terms if t.cand.effect == LOAD]
+    if not load:
+        return sel, final
+    return refit_around(ctx, sel, final, selector, opt, [t for t in final.fit.terms if t.cand.effect != LOAD])
+
+
+def refit_around(ctx: Context, sel: Selection, final: Final, selector: Selector, opt: Options,
+                 fixed: list[Term]) -> tuple[Selection, Final]:
+    """The final model with the ``fixed`` terms made part of the nominal model (as their findings write them)
+    and the other accepted terms refitted there by the same final refit; the fixed terms keep their fitted
+    values and findings. The written file is then exactly the model that was fitted."""
+    terms = final.fit.terms
+    keys = {t.cand.key for t in fixed}
     params = ctx.model.params.copy()
-    for t in meas:
-        params.set_effect(t.cand.effect, None, t.cand.parameters(np.zeros(0), t.nl))
+    if params.joints is None:
+        params.joints = list(ctx.names)
+    for f in final.findings:
+        if f["key"] in keys:
+            for joint, values in f.get("entries") or [(f["joint"], f["parameters"])]:
+                params.set_effect(f["effect"], joint, values)
     ctx2 = Context(ctx.ds, load_model(ctx.model.urdf_path, params))
-    others = [t for t in sel.accepted if not _measurement(t)]
+    others = [t for t in sel.accepted if t.cand.key not in keys]
     lib2 = {c.key: c for c in build_library(ctx2, tuple(sorted({t.cand.effect for t in others})), opt.max_delay)}
     keep = [t for t in others if t.cand.key in lib2]
     sel2 = replace(sel, accepted=[Term(lib2[t.cand.key], np.array(t.nl, dtype=float)) for t in keep])
     selector2 = Selector(ctx2, list(lib2.values()), opt)
     final2 = final_model(sel2, selector2)
-    shift = ctx.e - ctx2.e                     # the measurement terms' change of the nominal torque
+    shift = ctx.e - ctx2.e                     # the fixed terms' change of the nominal torque
     pred = shift + final2.fit.pred
-    meas_keys = {t.cand.key for t in meas}
+    fixed = [t for t in terms if t.cand.key in keys]
     old = {t.cand.key: (k, t) for k, t in enumerate(terms)}
-    contrib = [final.fit.contrib[old[t.cand.key][0]] for t in meas] + list(final2.fit.contrib)
-    theta = [final.fit.theta[old[t.cand.key][0]] for t in meas] + list(final2.fit.theta)
-    fit = Fit(meas + list(final2.fit.terms), theta, pred, contrib, final2.fit.joints)
+    contrib = [final.fit.contrib[old[t.cand.key][0]] for t in fixed] + list(final2.fit.contrib)
+    theta = [final.fit.theta[old[t.cand.key][0]] for t in fixed] + list(final2.fit.theta)
+    fit = Fit(fixed + list(final2.fit.terms), theta, pred, contrib, final2.fit.joints)
     names = ctx.names
-    findings = [f for f in final.findings if f["key"] in meas_keys] + final2.findings
+    findings = [f for f in final.findings if f["key"] in keys] + final2.findings
     findings.sort(key=lambda f: -f["torque_explained"])
     after = {names[j]: selector.rmse(pred, j) for j in range(ctx.n)}
     merged = Final(fit, final2.weights, findings, final.rmse_before, after, final.dropped + final2.dropped)
-    sel_out = replace(sel, accepted=meas + list(final2.fit.terms))
+    sel_out = replace(sel, accepted=fixed + list(final2.fit.terms))
     return sel_out, merged

@@ -24,7 +24,7 @@ from .findings import Final, final_model
 from .change import change_point, onset_is_no_event, split_at, summary_line
 from .library import VOCABULARY, Context, build_library
 from .locate import bursts, locate
-from .measurement_frame import in_measurement_frame
+from .measurement_frame import in_load_frame, in_measurement_frame
 from .selection import Selection, Selector, rule_text, solve
 from .signals import Options, make_dataset
 from .stats import Hac, hac_for
@@ -81,6 +81,8 @@ def _select(ctx: Context, opt: Options, show_progress: bool, first: int = 1) -> 
         break
     # an accepted delay/lag acts on every torque the model predicts: refit the rest in its frame
     sel, final = in_measurement_frame(ctx, sel, final, selector, opt)
+    # a load-dependent friction sees the transmitted torque of the model it is written into
+    sel, final = in_load_frame(ctx, sel, final, selector, opt)
     return sel, final, events
 
 
