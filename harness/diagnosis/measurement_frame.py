@@ -19,6 +19,7 @@ from cobot_observer_core import effects as fx
 from cobot_observer_core import load_model
 
 from .findings import Final, final_model
+from .report import sentence
 from .fitting import Fit, Term
 from .library import Context, build_library
 from .selection import Selection, Selector
@@ -90,6 +91,13 @@ def refit_around(ctx: Context, sel: Selection, final: Final, selector: Selector,
     theta = [final.fit.theta[old[t.cand.key][0]] for t in fixed] + list(final2.fit.theta)
     fit = Fit(fixed + list(final2.fit.terms), theta, pred, contrib, final2.fit.joints)
     names = ctx.names
+    for f in final2.findings:          # shares of the nominal model's residual, not of the frame's
+        j = f["where"]["joint"]
+        rb, ra = (f["rmse_before"], f["rmse_after"]) if not isinstance(f["rmse_before"], dict) else (
+            f["rmse_before"][j], f["rmse_after"][j])
+        nominal = final.rmse_before[j]
+        f["explained_fraction"] = (rb ** 2 - ra ** 2) / nominal ** 2 if nominal > 0 else None
+        f["explanation"] = sentence(f)
     findings = [f for f in final.findings if f["key"] in keys] + final2.findings
     findings.sort(key=lambda f: -f["torque_explained"])
     after = {names[j]: selector.rmse(pred, j) for j in range(ctx.n)}
