@@ -90,8 +90,11 @@ def block_gains(tr) -> np.ndarray:
     return np.array([float(np.mean(tr.loss_diff[b])) for b in blocks(len(tr.loss_diff))])
 
 
-def stability_problem(tr, rivals: list) -> str | None:
-    """Rule (f): the trial improves every block and no rival on its joints beats it in most blocks."""
+def stability_problem(tr, rivals: list, admissible=None) -> str | None:
+    """Rule (f): the trial improves every block and no rival on its joints beats it in most blocks.
+
+    ``admissible(rival)``: whether a rival that beats it could itself enter (rule (e): its size resolved); one
+    that could not is no rival (an unresolved effect must not keep a resolved one out)."""
     g = block_gains(tr)
     if np.any(g <= 0):
         k = int(np.argmin(g))
@@ -103,7 +106,7 @@ def stability_problem(tr, rivals: list) -> str | None:
             continue
         # rivals are scored on the same rows; compare what each leaves on the union of joints
         wins = int(np.sum(block_gains(o) > g))
-        if wins > len(g) // 2:
+        if wins > len(g) // 2 and (admissible is None or admissible(o)):
             return (f"not stable: {o.cand.key} explains more in {wins} of {len(g)} held-out blocks "
                     "(which one wins depends on the data)")
     return None

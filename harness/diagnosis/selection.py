@@ -77,7 +77,8 @@ RULE = ("stepwise selection over whole models on held-out data. Forward: every r
         "magnitude (the fitted change of a linear effect, a ripple's largest harmonic amplitude, a payload's mass, "
         "a delay, a link's best-resolved base parameter) excludes zero, and (f) it is stable: it lowers the "
         "held-out loss in each of {blocks} contiguous held-out blocks and no other passing, dissipative candidate on "
-        "the same joints that is a different explanation (|r| < {corr:g}) explains more in most blocks; the whole arm's rigid-body candidate "
+        "the same joints whose size (e) resolves and that is a different explanation (|r| < {corr:g}) explains "
+        "more in most blocks; the whole arm's rigid-body candidate "
         "(every link's inertial at once) competes only at a step where no other candidate passes. Backward, "
         "after every forward step: each term is tested again with all the others refitted without it and leaves "
         "unless (a) and (b) (K = terms in the model) still hold and (d) it makes no joint's held-out RMSE worse by "
@@ -270,7 +271,8 @@ class Selector:
         still unmodelled). They judge the model that is written (:meth:`eliminate`, the final refit)."""
         rivals = [o for o in ok if self.rival(t, o) and dissipation_problem(self.ctx, o.fit, o.cand) is None]
         return (dissipation_problem(self.ctx, t.fit, t.cand)
-                or stability_problem(t, rivals) or self.interval_problem(t, w))
+                or stability_problem(t, rivals, lambda o: self.interval_problem(o, w) is None)
+                or self.interval_problem(t, w))
 
     def rival(self, t: "Trial", o: "Trial") -> bool:
         """Another passing candidate on the same joints that is a different explanation (|corr| below the
