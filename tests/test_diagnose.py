@@ -385,6 +385,7 @@ def test_report_orders_findings_defines_rmse_and_gives_next_steps(lab):
     assert f"cobot-observer observe --urdf {lab['urdf']} --params {out / 'params.json'}" in md
     assert f"cobot-observer build --urdf {lab['urdf']} --params {out / 'params.json'}" in md
     assert r["next_steps"] and json.loads((out / "diagnosis.json").read_text())["next_steps"] == r["next_steps"]
-    assert "(d) no joint's held-out RMSE gets worse" in r["rule"] and "(e)" in r["rule"]
+    # the rule states the whole-model checks: (d) after every step on every term, (e) its interval
+    assert "(d) it makes no joint's held-out RMSE worse" in r["rule"] and "(e)" in r["rule"], r["rule"]
     # the next step works as written
     assert main(r["next_steps"][0].split()[1:]) == 0

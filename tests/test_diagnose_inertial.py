@@ -179,23 +179,31 @@ def test_concealed_link_inertial_is_named_on_the_right_link(forearm):
     assert r["check_params_file"]["max_abs_difference"] < 1e-6
 
 
-def test_links_the_motion_cannot_tell_apart_are_reported_ambiguous(lab):  # noqa: F811
+def test_links_the_motion_cannot_tell_apart_are_written_as_their_class(lab):  # noqa: F811
     """With wrist 1 held still, wrist_1_link rides rigidly on the forearm, and a mass near the wrist-2 axis is
     the same on wrist_1_link and wrist_2_link: a heavier wrist_1_link is also a forearm or a wrist_2_link
-    inertial change on this data. The tool must say so (and what motion separates them), not guess."""
+    inertial change on this data. The tool writes the correction once (one member of the class, the data's
+    combination), names the class and the motion that separates its members, and does not leave the
+    residual in place because of the tie (issue 22: set aside as "ambiguous" it left the elbow at 100 %)."""
     frozen = {"fourier_amplitude": [1.0, 0.6, 0.8, 0.0, 1.2, 1.5]}
     rec = lab["record"]("link_inertial_wrist1_frozen", [{"effect": "link_inertial", "joint": "j4", "parameters": {
         "mass": 1.37 * 1.4, "com": [0.0, -0.01634, -0.0018]}}], **frozen)
     r = run(lab, rec, "link_inertial_wrist1_frozen")
-    amb = [a for a in r["ambiguous"] if a["effects"].count("link_inertial") >= 2]
+    links = [f for f in r["findings"] if f["effect"] == "link_inertial"]
+    assert links, [f["explanation"] for f in r["findings"]]
+    amb = [a for a in r["ambiguous"] if a.get("written_as") == links[0]["key"]]
     assert amb, ([a["text"] for a in r["ambiguous"]], [f["explanation"] for f in r["findings"]])
     text = amb[0]["text"]
-    print(f"\n[ambiguous links] {text} | separate by: {amb[0]['separating_motion']}")
-    assert "wrist_1_link" in text and ("forearm_link" in text or "wrist_2_link" in text), text
+    print(f"\n[links told apart by no motion here] {text} | separate by: {amb[0]['separating_motion']}")
+    members = [m for m in ("forearm_link", "wrist_1_link", "wrist_2_link") if m in text]
+    assert len(members) >= 2, text
     assert "j4" in amb[0]["separating_motion"] or "j3" in amb[0]["separating_motion"], amb[0]["separating_motion"]
-    # nothing is guessed: neither link is written as a finding
-    assert not [f for f in r["findings"] if f["effect"] == "link_inertial" and f["joint"] in ("j3", "j4")], \
+    # no surrogate is written in its place, and every joint the heavier link loads is at least halved
+    assert not [f for f in r["findings"] if f["effect"] in ("position_ripple", "torque_scale")], \
         [f["explanation"] for f in r["findings"]]
+    for j in r["joints"]:
+        if r["rmse_before"][j] > 3 * r["noise_in_band"][j]:
+            assert r["rmse_after"][j] <= 0.5 * r["rmse_before"][j], (j, r["rmse_before"][j], r["rmse_after"][j])
 
 
 # ---------------------------------------------------------------------------
