@@ -1,5 +1,6 @@
 """CLI: observe/build happy paths and every bad-input class (one clear error, exit != 0, nothing written)."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -36,6 +37,37 @@ def test_observe_writes_outputs(tmp_path, planar2r, capsys):
     assert head == ("time,r[1],r[2],collision[1],collision[2],collision,"
                     "contact_episode[1],contact_episode[2],contact_episode")
     assert (out / "residual.png").stat().st_size > 1000
+
+
+def test_observe_reports_an_event_still_flagged_at_the_end(tmp_path, planar2r, capsys):
+    """A flag still up at the last sample is said to be so, not to have ended there (issue 27, 8)."""
+    from arms import planar_2r_analytic
+    t = np.arange(1000) * 0.002                      # at rest, holding a pose against gravity
+    q, qd = np.tile([0.4, -0.7], (1000, 1)), np.zeros((1000, 2))
+    tau = np.tile(planar_2r_analytic(q[0], qd[0])[2], (1000, 1))
+    tau += np.random.default_rng(0).normal(0, 0.05, tau.shape)   # a live sensor (frozen inputs are a fault)
+    write_csv(tmp_path / "rest.csv", recording_columns(t, q, qd, tau))
+    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "rest.csv", "--out", tmp_path / "o0",
+                          "--no-plot")
+    assert code == 0 and json.loads((tmp_path / "o0" / "summary.json").read_text())["events"] == [], out
+    tau[200:, 0] += 60.0               # a push from t = 0.4 s to the end, far above the 7 N·m default
+    write_csv(tmp_path / "push.csv", recording_columns(t, q, qd, tau))
+    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "push.csv", "--out", tmp_path / "o",
+                          "--no-plot")
+    assert code == 0, err
+    ev = json.loads((tmp_path / "o" / "summary.json").read_text())["events"]
+    assert ev and ev[-1]["still_flagged_at_end"] and ev[-1]["end"] == pytest.approx(t[-1])
+    assert not any(e["still_flagged_at_end"] for e in ev[:-1])
+    assert re.search(r"collision event from 0\.4\d\d s \(j1[^)]*\): still flagged at the end of the recording "
+                     r"\(1\.998 s\)", out), out
+    # one that falls before the end is not (the latched flag falls hold_time after the push)
+    tau[400:, 0] -= 60.0
+    write_csv(tmp_path / "push2.csv", recording_columns(t, q, qd, tau))
+    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "push2.csv", "--out", tmp_path / "o2",
+                          "--no-plot")
+    ev = json.loads((tmp_path / "o2" / "summary.json").read_text())["events"]
+    assert code == 0 and ev and not any(e["still_flagged_at_end"] for e in ev), ev
+    assert "still flagged" not in out
 
 
 def _bad_csv(tmp_path, kind):

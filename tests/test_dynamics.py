@@ -52,8 +52,10 @@ def test_bad_urdf_gives_model_error(tmp_path):
       <inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
       <joint name="s" type="prismatic"><parent link="a"/><child link="b"/><axis xyz="1 0 0"/>
       <limit lower="0" upper="1" velocity="1" effort="1"/></joint></robot>""")
-    with pytest.raises(ModelError, match="only revolute"):
+    with pytest.raises(ModelError, match="only revolute") as err:
         RigidBodyModel(prism)
+    # named by the joint and its URDF type, not pinocchio's class (JointModelPX)
+    assert "joint 's' is a prismatic joint" in str(err.value) and "JointModel" not in str(err.value)
 
 
 def test_plant_payload_matches_pinocchio_payload():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -150,7 +151,9 @@ def test_plausibility_finds_degrees_gaps_and_frozen_samples(tmp_path):
     good = read_recording(_rec(tmp_path / "g.csv"))
     assert plausibility_problems(good) == []
     deg = read_recording(_rec(tmp_path / "d.csv", scale=100.0))
-    assert "degrees" in [k for k, _ in plausibility_problems(deg)]
+    found = [m for k, m in plausibility_problems(deg) if k == "degrees"]
+    assert found
+    assert re.search(r"reaches \d+\.\d rad, more than 2 turns", found[0]), found   # a number with its unit
     N, n = 400, 2
     t = np.arange(N) * 0.01
     t[200:] += 0.5                                           # a 0.5 s hole

@@ -71,7 +71,7 @@ def build_pinocchio_model(urdf_path: str | Path) -> pin.Model:
     path = Path(urdf_path)
     if not path.is_file():
         raise ModelError(f"URDF {path}: file not found")
-    read_urdf_joints(path)  # clear XML errors before pinocchio's
+    urdf_joints = read_urdf_joints(path)  # clear XML errors before pinocchio's
     try:
         model = pin.buildModelFromUrdf(str(path))
     except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
@@ -80,7 +80,9 @@ def build_pinocchio_model(urdf_path: str | Path) -> pin.Model:
     for jid in range(1, model.njoints):
         jm = model.joints[jid]
         if jm.shortname() not in _REVOLUTE:
-            raise ModelError(f"URDF {path}: joint '{model.names[jid]}' is {jm.shortname()}; "
+            name = model.names[jid]
+            kind = urdf_joints[name].type if name in urdf_joints else jm.shortname()   # the URDF's word, not pinocchio's
+            raise ModelError(f"URDF {path}: joint '{name}' is a {kind} joint; "
                              "only revolute joints (with limits) are supported")
     if model.nv == 0:
         raise ModelError(f"URDF {path}: no movable joints")

@@ -3,12 +3,16 @@ from __future__ import annotations
 
 
 def _cmd_observe(a) -> int:
-    from ..detection.observe import observe
+    from ..detection.observe import event_text, observe
 
     s = observe(a.urdf, a.params, a.recording, a.out, plot=not a.no_plot, strict=a.strict, rate=a.rate)
     ev = s["events"]
     print(f"{s['samples']} samples, {len(ev)} collision event(s) (latched), {len(s['contact_events'])} contact "
           "episode(s); " + ", ".join(f"{j}: max|r| {v['max_abs']:.3g} N·m" for j, v in s["per_joint"].items()))
+    for kind, events in (("collision event", ev), ("contact episode", s["contact_events"])):
+        for e in events:            # summary.json's "end" of such an event is the last sample, not a fall
+            if e["still_flagged_at_end"]:
+                print(event_text(e, kind))
     print("detection level as external torque (threshold / K; blind zone at rest / K) [N·m]: "
           + ", ".join(f"{j} {v['threshold_external_torque']:.3g}; {v['blind_zone_at_rest_external_torque']:.3g}"
                       for j, v in s["detection_levels"].items()))

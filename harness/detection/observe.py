@@ -21,7 +21,8 @@ from ..recording import (RecordingError, observe_recording, plausibility_problem
 
 def collision_events(t: np.ndarray, flags: np.ndarray, r: np.ndarray, joint_names: list[str]) -> list[dict]:
     """Contiguous runs of any joint's flag (collision or contact episode): start, end, joints
-    flagged, peak |r|."""
+    flagged, peak |r|; ``still_flagged_at_end``: the run lasts to the last sample, so ``end`` is
+    where the recording stops, not where the flag fell."""
     anyf = flags.any(axis=1)
     events = []
     k, N = 0, len(t)
@@ -37,9 +38,17 @@ def collision_events(t: np.ndarray, flags: np.ndarray, r: np.ndarray, joint_name
         jj = int(np.argmax(a.max(axis=0)))
         events.append({"start": float(t[k]), "end": float(t[j]),
                        "joints": [joint_names[i] for i in np.flatnonzero(flags[seg].any(axis=0))],
-                       "peak": float(a.max()), "peak_joint": joint_names[jj]})
+                       "peak": float(a.max()), "peak_joint": joint_names[jj], "still_flagged_at_end": j == N - 1})
         k = j + 1
     return events
+
+
+def event_text(e: dict, kind: str = "collision event") -> str:
+    """One event for a reader: its time span, or its start and that it is still flagged at the end."""
+    joints = ", ".join(e["joints"])
+    if e.get("still_flagged_at_end"):
+        return f"{kind} from {e['start']:.3f} s ({joints}): still flagged at the end of the recording ({e['end']:.3f} s)"
+    return f"{kind} {e['start']:.3f}–{e['end']:.3f} s ({joints})"
 
 
 def summarize(model: ArmModel, res: ObserverResult) -> dict:
