@@ -34,10 +34,8 @@ def _cmd_diagnose(a) -> int:
     from ..cost import Meter
     meter = Meter()                # the cost line at the end: wall, CPU, peak memory of the whole command
     from ..errors import UserError
-    from ..diagnosis.pipeline import diagnose
-    from ..diagnosis.library import VOCABULARY
-    from ..diagnosis.signals import Options
 
+    # the arguments first, before the numerical imports (a bad one ends in a fraction of a second)
     if not 0.05 <= a.holdout <= 0.8:
         raise UserError(f"--holdout must be in [0.05, 0.8], got {a.holdout:g}")
     if not a.cutoff > 0:
@@ -48,6 +46,9 @@ def _cmd_diagnose(a) -> int:
         raise UserError("--min-gain, --min-rel-gain and --noise-floor must be >= 0")
     if not 0 < a.max_delay <= 10:
         raise UserError(f"--max-delay must be in (0, 10] s, got {a.max_delay:g}")
+    from ..diagnosis.library import VOCABULARY
+    from ..diagnosis.pipeline import diagnose
+    from ..diagnosis.signals import Options
     effects = None
     if a.effects:
         effects = tuple(e.strip() for e in a.effects.split(",") if e.strip())

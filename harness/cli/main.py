@@ -64,22 +64,50 @@ def check_outputs(a) -> None:
         check_output_dir(a.report, "--report")
 
 
+def check_inputs(a) -> None:
+    """A missing URDF or recording named before any numerical import, with the message the
+    loaders give (dynamics.build_pinocchio_model, recording.read_recording)."""
+    from pathlib import Path
+
+    def paths(value):
+        return [] if value is None else [value] if isinstance(value, (str, Path)) else list(value)
+
+    for p in paths(getattr(a, "urdf", None)):
+        if not Path(p).exists():
+            raise UserError(f"URDF {Path(p)}: file not found")
+    for attr in ("recording", "recordings", "validate"):
+        for p in paths(getattr(a, attr, None)):
+            if isinstance(p, (str, Path)) and not Path(p).exists():
+                raise UserError(f"recording {Path(p)}: file not found")
+
+
+# The error types a user can cause, by module. They are looked up only in modules already loaded: an
+# exception of a module that was never imported cannot have been raised, and importing them up front
+# (the co-simulation package for FmuError) cost 1.2 s before the one-line message of a bad argument.
+USER_ERRORS = {"cobot_observer_core.errors": ("InputError", "ModelError"),
+               "cobot_observer.cosim.fmu_host": ("FmuError",),
+               "cobot_observer.recording": ("RecordingError",)}
+
+
+def is_user_error(exc: BaseException) -> bool:
+    return any(isinstance(exc, getattr(sys.modules[mod], name))
+               for mod, names in USER_ERRORS.items() if mod in sys.modules for name in names)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = make_parser()
     a = ap.parse_args(argv)       # --help and usage errors end here, before any heavy import
     try:
-        from cobot_observer_core.errors import InputError, ModelError
-
-        from ..cosim.fmu_host import FmuError
-        from ..recording import RecordingError
+        check_inputs(a)
+        check_outputs(a)
+        return a.func(a) or 0
     except ImportError as exc:     # a broken installation: say what is missing
+        if a.debug:
+            raise
         print(f"cobot-observer: error: cannot import {exc.name or exc} ({exc}); reinstall with "
               "pip install -e '.[test]'", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        check_outputs(a)
-        return a.func(a) or 0
-    except (ModelError, InputError, RecordingError, UserError, FmuError) as exc:
+    except UserError as exc:
         print(f"cobot-observer: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError, FileExistsError, PermissionError) as exc:
@@ -88,7 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("cobot-observer: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # a bug: say so in one line unless --debug
+    except Exception as exc:  # a user's bad input, else a bug: say so in one line unless --debug
+        if is_user_error(exc):
+            print(f"cobot-observer: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
         if a.debug:
             raise
         print(f"cobot-observer: internal error: {type(exc).__name__}: {exc} (rerun with --debug)",
