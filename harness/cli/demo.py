@@ -89,16 +89,13 @@ def _cmd(a) -> int:
 
 def fmpy_command(fmu, args: list[str], output: Path) -> str:
     """The shell line of an ``fmpy simulate`` run (with the exit-time malloc tunable it ran with,
-    docs/interop.md): fmpy is the venv's console script next to this Python."""
+    docs/interop.md): fmpy is the venv's console script next to this Python, by name when the shell's
+    PATH finds it (an activated venv), else by its path."""
     import shlex
 
     from ..hosts.environment import EXIT_SAFE_TUNABLE
-    fmpy = Path(sys.executable).with_name("fmpy")
-    try:
-        fmpy = fmpy.relative_to(Path.cwd())
-    except ValueError:
-        pass
-    return " ".join([f"GLIBC_TUNABLES={EXIT_SAFE_TUNABLE}", shlex.quote(str(fmpy)), "simulate", shlex.quote(str(fmu)),
+    from ..invocation import venv_tool
+    return " ".join([f"GLIBC_TUNABLES={EXIT_SAFE_TUNABLE}", venv_tool("fmpy"), "simulate", shlex.quote(str(fmu)),
                      *map(shlex.quote, args), "--output-file", shlex.quote(str(output))])
 
 

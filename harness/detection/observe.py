@@ -97,9 +97,12 @@ def detection_levels(model: ArmModel) -> dict:
             for i, name in enumerate(model.joint_names)}
 
 
-NEXT_COMMANDS = ("cobot-observer identify (friction from free-motion recordings), cobot-observer diagnose "
-                 "(which effects the model misses), cobot-observer calibrate (thresholds from collision-free "
-                 "recordings)")
+def next_commands() -> str:
+    """The subcommands that tune a model, named as the user's shell reaches the program."""
+    from ..invocation import program
+    p = program()
+    return (f"{p} identify (friction from free-motion recordings), {p} diagnose (which effects the model "
+            f"misses), {p} calibrate (thresholds from collision-free recordings)")
 
 
 def model_advice(model: ArmModel) -> str | None:
@@ -113,7 +116,7 @@ def model_advice(model: ArmModel) -> str | None:
         issues.append(f"the default {OBSERVER_DEFAULTS['thresholds']:g} N·m thresholds, not calibrated")
     if not issues:
         return None
-    return f"note: this model has {' and '.join(issues)}; next: {NEXT_COMMANDS}"
+    return f"note: this model has {' and '.join(issues)}; next: {next_commands()}"
 
 
 def observe(urdf, params, recording, out_dir, plot: bool = True, strict: bool = False,

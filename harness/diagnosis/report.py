@@ -229,16 +229,20 @@ def _window_text(w: list[dict]) -> str:
 
 
 def next_step_commands(result: dict) -> list[str]:
-    """The commands that use this diagnosis (``DIR`` is the output folder, as given)."""
+    """The commands that use this diagnosis (``DIR`` is the output folder, as given), with the
+    program as the user's shell reaches it (``invocation.program``)."""
     import shlex
+
+    from ..invocation import program
+    exe = program()
     out = result.get("out", "DIR")
     params = shlex.quote(str(Path(out) / "params.json"))
     urdf = shlex.quote(str(result.get("urdf", "URDF")))
     rec = shlex.quote(str((result["data"]["validate"] or result["data"]["fit"])[0]))
     obs = shlex.quote(str(Path(out) / "observe"))
-    return [f"cobot-observer observe --urdf {urdf} --params {params} {rec} --out {obs}",
-            f"cobot-observer build --urdf {urdf} --params {params} --out build/diagnosed",
-            f"cobot-observer calibrate --urdf {urdf} --params {params} RECORDING... "
+    return [f"{exe} observe --urdf {urdf} --params {params} {rec} --out {obs}",
+            f"{exe} build --urdf {urdf} --params {params} --out build/diagnosed",
+            f"{exe} calibrate --urdf {urdf} --params {params} RECORDING... "
             f"--out {shlex.quote(str(Path(out) / 'calibrated.json'))}"]
 
 
