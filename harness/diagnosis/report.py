@@ -44,6 +44,29 @@ def _fmt(x: float, unit: str = "") -> str:
     return f"{s} {unit}".strip()
 
 
+def change_text(before: float, after: float, unit: str = "N·m") -> str:
+    """'2.4 → 1.1 N·m'; with as many digits (up to 6) as it takes to show a change the rounding hid
+    ('2.2512 → 2.2534 N·m', never '2.25 → 2.25'), else 'unchanged at 2.25 N·m'."""
+    a, b = _fmt(before), _fmt(after)
+    for digits in (4, 5, 6):
+        if a != b or not (math.isfinite(before) and math.isfinite(after)):
+            break
+        a, b = f"{before:.{digits}g}", f"{after:.{digits}g}"
+    if a == b:
+        return f"unchanged at {_fmt(after, unit)}"
+    return f"{a} → {b} {unit}".rstrip()
+
+
+def tolerated_rise_text(x: dict) -> str:
+    """The report's line for a joint whose held-out RMSE rises with an accepted effect by less than
+    rule (d)'s tolerance (``worse_within_tolerance``)."""
+    ch = change_text(x["without"], x["with"])
+    how = f"is {ch} with it" if ch.startswith("unchanged") else f"rises with it, {ch}"
+    return (f"- stays although {x['joint']}'s held-out RMSE {how}: by less than the rule's tolerance "
+            f"{_fmt(x['tolerance'], 'N·m')} (a tenth of that joint's practical floor), a change this data does "
+            "not resolve")
+
+
 def parameter_text(effect: str, p: dict, unc: dict) -> str:
     def pm(k):
         return f"{k} = {_fmt(p[k])} ± {_fmt(unc.get(k, float('nan')))} {UNITS.get(k, '')}".strip()
@@ -76,7 +99,7 @@ def sentence(f: dict) -> str:
     explained = f.get("torque_explained")
     size = (f"; explains {_fmt(explained, 'N·m')} RMS of {on} held-out torque" if explained is not None else "")
     share_txt = f"{share:.0%} of {on} nominal residual power; " if share is not None else ""
-    rmse = f" ({share_txt}{RMSE_TEXT}: {_fmt(rb)} → {_fmt(ra, 'N·m')})"
+    rmse = f" ({share_txt}{RMSE_TEXT}: {change_text(rb, ra)})"
     dg = _diagnosis(e)
     what = dg.finding(p, d, _fmt) if dg is not None and dg.finding is not None else e
     alike = [k for k in f.get("also_consistent_with", []) if dg is not None and k.split(":")[0] in dg.equivalent_to]
@@ -331,14 +354,11 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
             L.append(f"- nominal model had: {f['previous']}")
         rb, ra = f["rmse_before"], f["rmse_after"]
         if isinstance(rb, dict):
-            L.append(f"- {RMSE_TEXT}: " + ", ".join(f"{j} {_fmt(rb[j])} → {_fmt(ra[j])}" for j in rb))
+            L.append(f"- {RMSE_TEXT}: " + ", ".join(f"{j} {change_text(rb[j], ra[j], '')}" for j in rb))
         else:
-            L.append(f"- {RMSE_TEXT}, {f['joint']}: {_fmt(rb)} → {_fmt(ra, 'N·m')}")
+            L.append(f"- {RMSE_TEXT}, {f['joint']}: {change_text(rb, ra)}")
         L.append(f"- where: {_region_text(f['where']['regions'])}; explaining variable {f['where']['variable']}")
-        for x in f.get("worse_within_tolerance", []):
-            L.append(f"- stays although {x['joint']}'s held-out RMSE rises with it, {_fmt(x['without'])} → "
-                     f"{_fmt(x['with'], 'N·m')}: by less than the rule's tolerance {_fmt(x['tolerance'], 'N·m')} "
-                     "(a tenth of that joint's practical floor), a change this data does not resolve")
+        L += [tolerated_rise_text(x) for x in f.get("worse_within_tolerance", [])]
         if f.get("also_consistent_with"):
             L.append(f"- also consistent with (more parameters, not better on held-out data): "
                      f"{', '.join(f['also_consistent_with'])}")

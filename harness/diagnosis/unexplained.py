@@ -24,7 +24,10 @@ Per joint, on the held-out rows, the residual r = e - (fitted effects) is
   - ``periodic``: r = a sin(m q_k) + b cos(m q_k) + c, scanned over m = 1..:data:`MAX_PERIODS`
     periods per turn of every joint k that moves over >= :data:`MIN_RANGE` (a harmonic-regression
     periodogram; the columns pass the same parallel filter as the torque); the peak m per
-    joint angle is tested (Wald test of (a, b) = 0).
+    joint angle is tested (Wald test of (a, b) = 0). Its ``caveats``: a peak at the top of the
+    scanned range (:func:`periodic_caveats`: the period may lie beyond it), and a pattern in another
+    joint's angle while the held-out motion is periodic (:func:`motion_is_periodic`: every angle
+    then repeats with the excitation, so the pattern can be an artefact of it).
   - ``grows_with`` |tau|, |qd| or |qdd| of that joint: r = a x + b |x| sgn(qd) + c |x| + d
     (gain-like, friction-like and even growth; Wald test of (a, b, c) = 0; tau is the diagnosed
     model's torque, never the measured one); measure: RMS of r where |x| is in its top fifth / RMS
@@ -61,6 +64,49 @@ MIN_GROWTH = 1.2
 ALPHA = 0.01
 #: a joint whose held-out angle range is below this [rad] is not scanned as a periodic variable
 MIN_RANGE = 0.2
+#: the held-out motion is "periodic" when the angles' autocorrelation, after falling below a half,
+#: returns to this at a lag of at most half the held-out part of every recording (it repeats twice)
+PERIODIC_MOTION = 0.9
+
+
+def motion_is_periodic(ds, rows: np.ndarray, moving: list[int]) -> bool:
+    """Whether the held-out joint angles repeat in time: per recording, the normalised
+    autocorrelation of the moving angles (centred, summed over joints, by FFT) first falls below
+    0.5 (a slow drift never does) and then returns to :data:`PERIODIC_MOTION` within half of its
+    held-out rows."""
+    if not moving:
+        return False
+    found = []
+    for i in range(len(ds.segments)):
+        idx = np.flatnonzero(rows & (ds.seg_id == i))
+        if len(idx) < 40:
+            continue
+        x = ds.q[idx][:, moving]
+        x = x - x.mean(axis=0)
+        n = len(x)
+        f = np.fft.rfft(x, n=2 * n, axis=0)
+        ac = np.fft.irfft(np.abs(f) ** 2, axis=0)[:n].sum(axis=1)
+        if ac[0] <= 0:
+            continue
+        lag = np.arange(n)
+        ac = ac / ac[0] * n / np.maximum(n - lag, 1)          # unbiased: per overlapping sample
+        half = ac[:n // 2 + 1]
+        low = np.flatnonzero(half < 0.5)
+        found.append(bool(len(low) and np.max(half[low[0]:]) >= PERIODIC_MOTION))
+    return bool(found) and all(found)
+
+
+def periodic_caveats(c: dict, joint: str, periodic_motion: bool) -> list[str]:
+    """What a reader must know before taking a periodic pattern of ``joint``'s residual as physics."""
+    out = []
+    if c["periods_per_turn"] >= c["tried"] - 1:
+        out.append(f"at the edge of the search range (1..{c['tried']} periods per turn): the true period "
+                   "may lie beyond it")
+    if periodic_motion and c["joint_angle"] != joint:
+        out.append(f"the excitation is periodic, so {c['joint_angle']}'s angle repeats in step with {joint}'s "
+                   f"motion: a pattern in it can be an artefact of the excitation (a motion of "
+                   f"{c['joint_angle']} alone would separate them)")
+    return out
 
 
 def _hac_wald(X: np.ndarray, y: np.ndarray, test: list[int], hac: Hac) -> tuple[np.ndarray, float, float]:
@@ -215,7 +261,7 @@ def offset_pattern(ds, y: np.ndarray, rows: np.ndarray, hac: Hac) -> dict:
 
 
 def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, hac: Hac, tau: np.ndarray,
-             cols: dict) -> list[dict]:
+             cols: dict, periodic_motion: bool = False) -> list[dict]:
     """The significant patterns of joint j's residual, strongest first.
 
     Stepwise: the strongest passing pattern is listed and (periodic, trend, offset: the ones with
@@ -263,6 +309,8 @@ def describe(ds, names: list[str], r: np.ndarray, rows: np.ndarray, j: int, hac:
         if best["pattern"] == "grows_with":
             best["not_told_apart"] = told_apart(best, [c for c in ok if c is not best and c["pattern"] == "grows_with"],
                                                 y, rows, hac)
+        if best["pattern"] == "periodic":
+            best["caveats"] = periodic_caveats(best, names[j], periodic_motion)
         fitted = best.pop("fitted", None)
         if fitted is not None:
             y[best.get("order", test_idx)] -= fitted
@@ -294,7 +342,10 @@ def told_apart(best: dict, others: list[dict], y: np.ndarray, rows: np.ndarray, 
 def short_text(c: dict) -> str:
     """The pattern in a few words (for the summary sentence)."""
     if c["pattern"] == "periodic":
-        return f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn"
+        short = [("at the edge of the search range" if x.startswith("at the edge") else
+                  "possibly an artefact of the periodic excitation") for x in c.get("caveats", [])]
+        return (f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn"
+                + "".join(f" ({x})" for x in short))
     if c["pattern"] == "offset":
         return f"offset by {c['measure']['mean']:+.2g} N·m on average"
     if c["pattern"] == "grows_with":
@@ -342,7 +393,8 @@ def pattern_text(c: dict) -> str:
     m = c["measure"]
     if c["pattern"] == "periodic":
         return (f"periodic in {c['joint_angle']} angle with {c['periods_per_turn']} periods per turn "
-                f"({m['amplitude']:.2g} N·m, {c['share']:.0%} of the residual power)")
+                f"({m['amplitude']:.2g} N·m, {c['share']:.0%} of the residual power)"
+                + "".join(f"; {x}" for x in c.get("caveats", [])))
     if c["pattern"] == "grows_with":
         alike = (f"; {' or '.join(c['not_told_apart'])} fits as well: not told apart on this data"
                  if c.get("not_told_apart") else "")
@@ -368,6 +420,7 @@ def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, hac: Hac,
     r = e - pred
     moving = [k for k in range(len(names)) if np.ptp(ds.q[rows, k]) >= MIN_RANGE]
     cols = {k: harmonic_columns(ds, k) for k in moving}
+    periodic_motion = motion_is_periodic(ds, rows, moving)
     out = {}
     for j, name in enumerate(names):
         x = r[rows, j]
@@ -386,7 +439,7 @@ def unexplained(ds, names: list[str], e: np.ndarray, pred: np.ndarray, hac: Hac,
             "noise_white": bool(ds.noise_process.white(j)) if ds.noise_process is not None else None,
             "where": {"regions": [g for g in reg if g["lift"] >= 1.5][:3] if above else [],
                       "windows": windows(ds, r, rows, j) if above else []},
-            "structure": describe(ds, names, r, rows, j, hac, tau_model, cols),
+            "structure": describe(ds, names, r, rows, j, hac, tau_model, cols, periodic_motion),
         }
     return out
 

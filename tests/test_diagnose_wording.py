@@ -1,0 +1,28 @@
+"""Report wording that its own numbers must not contradict (issue 27, Build 4/6): no 'X → X' change."""
+from __future__ import annotations
+
+import math
+
+from cobot_observer.diagnosis.report import change_text, tolerated_rise_text
+
+
+def test_a_change_is_shown_with_the_digits_it_needs_or_said_to_be_none():
+    assert change_text(2.4, 1.1) == "2.4 → 1.1 N·m"
+    assert change_text(21.1, 2.25) == "21.1 → 2.25 N·m"
+    # rounded to 3 digits both read 2.25: as many digits as show the rise
+    assert change_text(2.2512, 2.2534) == "2.251 → 2.253 N·m"
+    assert change_text(2.25001, 2.25004) == "2.25001 → 2.25004 N·m"
+    # no visible change even at 6 digits: say so
+    assert change_text(2.25, 2.25 + 1e-9) == "unchanged at 2.25 N·m"
+    assert change_text(0.5, 0.5, "") == "unchanged at 0.5"
+    assert change_text(math.nan, 1.0) == "n/a → 1 N·m"
+    for a, b in ((2.2512, 2.2534), (1.00049, 1.00051), (3.14159, 3.14160)):
+        left, right = change_text(a, b).removesuffix(" N·m").split(" → ")
+        assert left != right and float(left) < float(right)
+
+
+def test_a_tolerated_rise_never_reads_x_to_x():
+    line = tolerated_rise_text({"joint": "wrist_2_joint", "without": 2.2512, "with": 2.2534, "tolerance": 0.01})
+    assert "held-out RMSE rises with it, 2.251 → 2.253 N·m: by less than the rule's tolerance 0.01 N·m" in line
+    same = tolerated_rise_text({"joint": "j1", "without": 2.25, "with": 2.25 + 1e-12, "tolerance": 0.01})
+    assert "held-out RMSE is unchanged at 2.25 N·m with it" in same and "→" not in same
