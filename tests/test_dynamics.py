@@ -56,6 +56,10 @@ def test_bad_urdf_gives_model_error(tmp_path):
         RigidBodyModel(prism)
     # named by the joint and its URDF type, not pinocchio's class (JointModelPX)
     assert "joint 's' is a prismatic joint" in str(err.value) and "JointModel" not in str(err.value)
+    cont = tmp_path / "cont.urdf"
+    cont.write_text(prism.read_text().replace('type="prismatic"', 'type="continuous"'))
+    with pytest.raises(ModelError, match="joint 's' is a continuous joint; only revolute"):
+        RigidBodyModel(cont)
 
 
 def test_plant_payload_matches_pinocchio_payload():
