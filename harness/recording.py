@@ -250,8 +250,8 @@ def plausibility_problems(rec: Recording, rate: float | None = None) -> list[tup
     qmax = float(np.max(np.abs(rec.q)))
     if qmax > 4 * math.pi:
         j = int(np.argmax(np.max(np.abs(rec.q), axis=0)))
-        out.append(("degrees", f"{rec.path}: |q[{j + 1}]| reaches {qmax:.1f} rad, more than 2 turns (4π rad); are the "
-                    "angles in degrees? The format wants radians"))
+        out.append(("degrees", f"{rec.path}: |q[{j + 1}]| reaches {qmax:.1f} rad, more than 2 turns "
+                    "(4π rad); are the angles in degrees? The format wants radians"))
     qdmax = float(np.max(np.abs(rec.qd)))
     if qdmax > 30.0:
         out.append(("degrees", f"{rec.path}: |qd| reaches {qdmax:.1f} rad/s; is the velocity in deg/s? "

@@ -39,6 +39,10 @@ def test_observe_writes_outputs(tmp_path, planar2r, capsys):
     assert (out / "residual.png").stat().st_size > 1000
 
 
+def _observe(capsys, urdf, rec, out):
+    return _run(capsys, "observe", "--urdf", urdf, rec, "--out", out, "--no-plot")
+
+
 def test_observe_reports_an_event_still_flagged_at_the_end(tmp_path, planar2r, capsys):
     """A flag still up at the last sample is said to be so, not to have ended there (issue 27, 8)."""
     from arms import planar_2r_analytic
@@ -47,24 +51,21 @@ def test_observe_reports_an_event_still_flagged_at_the_end(tmp_path, planar2r, c
     tau = np.tile(planar_2r_analytic(q[0], qd[0])[2], (1000, 1))
     tau += np.random.default_rng(0).normal(0, 0.05, tau.shape)   # a live sensor (frozen inputs are a fault)
     write_csv(tmp_path / "rest.csv", recording_columns(t, q, qd, tau))
-    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "rest.csv", "--out", tmp_path / "o0",
-                          "--no-plot")
+    code, out, err = _observe(capsys, planar2r, tmp_path / "rest.csv", tmp_path / "o0")
     assert code == 0 and json.loads((tmp_path / "o0" / "summary.json").read_text())["events"] == [], out
     tau[200:, 0] += 60.0               # a push from t = 0.4 s to the end, far above the 7 N·m default
     write_csv(tmp_path / "push.csv", recording_columns(t, q, qd, tau))
-    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "push.csv", "--out", tmp_path / "o",
-                          "--no-plot")
+    code, out, err = _observe(capsys, planar2r, tmp_path / "push.csv", tmp_path / "o")
     assert code == 0, err
     ev = json.loads((tmp_path / "o" / "summary.json").read_text())["events"]
     assert ev and ev[-1]["still_flagged_at_end"] and ev[-1]["end"] == pytest.approx(t[-1])
     assert not any(e["still_flagged_at_end"] for e in ev[:-1])
-    assert re.search(r"collision event from 0\.4\d\d s \(j1[^)]*\): still flagged at the end of the recording "
-                     r"\(1\.998 s\)", out), out
+    assert re.search(r"collision event from 0\.4\d\d s \(j1[^)]*\): still flagged at the end of the "
+                     r"recording \(1\.998 s\)", out), out
     # one that falls before the end is not (the latched flag falls hold_time after the push)
     tau[400:, 0] -= 60.0
     write_csv(tmp_path / "push2.csv", recording_columns(t, q, qd, tau))
-    code, out, err = _run(capsys, "observe", "--urdf", planar2r, tmp_path / "push2.csv", "--out", tmp_path / "o2",
-                          "--no-plot")
+    code, out, err = _observe(capsys, planar2r, tmp_path / "push2.csv", tmp_path / "o2")
     ev = json.loads((tmp_path / "o2" / "summary.json").read_text())["events"]
     assert code == 0 and ev and not any(e["still_flagged_at_end"] for e in ev), ev
     assert "still flagged" not in out

@@ -189,8 +189,8 @@ def test_periodic_patterns_carry_their_caveats(lab):
     the joint's own angle is not; a peak at the top of the 1..100 search is said to be at its edge."""
     from cobot_observer.diagnosis.library import Context
     from cobot_observer.diagnosis.pipeline import selector_lag
-    from cobot_observer.diagnosis.unexplained import (MAX_PERIODS, motion_is_periodic, periodic_caveats, short_text,
-                                                       unexplained)
+    from cobot_observer.diagnosis.unexplained import (MAX_PERIODS, motion_is_periodic, periodic_caveats,
+                                                       short_text, unexplained)
     from cobot_observer.recording import read_recording
     from cobot_observer_core import load_model
     r = lab["run"]("none", [])
@@ -209,13 +209,15 @@ def test_periodic_patterns_carry_their_caveats(lab):
     own, cross = u["j1"]["structure"][0], u["j3"]["structure"][0]
     assert (own["variable"], own["periods_per_turn"], own["caveats"]) == ("q[j1]", 7, []), own
     assert (cross["variable"], cross["periods_per_turn"]) == ("q[j1]", 3), cross
-    assert len(cross["caveats"]) == 1 and "can be an artefact of the excitation" in cross["text"], cross["text"]
+    assert len(cross["caveats"]) == 1, cross
+    assert "can be an artefact of the excitation" in cross["text"], cross["text"]
     assert "possibly an artefact of the periodic excitation" in short_text(cross)
     # the edge of the search range (the periodogram's top periods), on the pattern's own numbers
     for m, edge in ((MAX_PERIODS, True), (MAX_PERIODS - 1, True), (MAX_PERIODS - 2, False), (50, False)):
         c = {"periods_per_turn": m, "tried": MAX_PERIODS, "joint_angle": "j3"}
         said = periodic_caveats(c, "j3", periodic_motion=True)
-        assert bool(said) == edge and all("at the edge of the search range (1..100" in x for x in said), (m, said)
+        assert bool(said) == edge, (m, said)
+        assert all("at the edge of the search range (1..100" in x for x in said), (m, said)
     # a motion that does not repeat (a chirp, a slow drift) is not periodic
     t = np.arange(0, 30, 0.01)
 
@@ -223,7 +225,8 @@ def test_periodic_patterns_carry_their_caveats(lab):
         def __init__(self, q):
             self.q, self.segments, self.seg_id = q, [0], np.zeros(len(q), dtype=int)
     rows = np.ones(len(t), dtype=bool)
-    chirp = np.column_stack([np.sin(2 * np.pi * (0.05 * t + 0.01 * t ** 2)), np.sin(2 * np.pi * 0.02 * t ** 2)])
+    chirp = np.column_stack([np.sin(2 * np.pi * (0.05 * t + 0.01 * t ** 2)),
+                             np.sin(2 * np.pi * 0.02 * t ** 2)])
     assert not motion_is_periodic(Seq(chirp), rows, [0, 1])
     assert not motion_is_periodic(Seq(np.column_stack([t / 10, np.sqrt(t)])), rows, [0, 1])
 

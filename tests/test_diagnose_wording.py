@@ -22,7 +22,9 @@ def test_a_change_is_shown_with_the_digits_it_needs_or_said_to_be_none():
 
 
 def test_a_tolerated_rise_never_reads_x_to_x():
-    line = tolerated_rise_text({"joint": "wrist_2_joint", "without": 2.2512, "with": 2.2534, "tolerance": 0.01})
-    assert "held-out RMSE rises with it, 2.251 → 2.253 N·m: by less than the rule's tolerance 0.01 N·m" in line
+    line = tolerated_rise_text({"joint": "wrist_2_joint", "without": 2.2512, "with": 2.2534,
+                                "tolerance": 0.01})
+    assert ("held-out RMSE rises with it, 2.251 → 2.253 N·m: by less than the rule's tolerance 0.01 N·m"
+            in line), line
     same = tolerated_rise_text({"joint": "j1", "without": 2.25, "with": 2.25 + 1e-12, "tolerance": 0.01})
     assert "held-out RMSE is unchanged at 2.25 N·m with it" in same and "→" not in same

@@ -58,17 +58,21 @@ def test_help_imports_nothing_heavy_and_is_fast():
     (["diagnose", "--urdf", "URDF", "REC", "--out", "OUT", "--holdout", "2"], "--holdout must be in"),
     (["diagnose", "--urdf", "missing.urdf", "REC", "--out", "OUT"], "URDF missing.urdf: file not found"),
     (["observe", "--urdf", "URDF", "missing.csv", "--out", "OUT"], "recording missing.csv: file not found"),
-    (["calibrate", "--urdf", "URDF", "REC", "missing.csv", "--out", "OUT.json"], "recording missing.csv: file not found"),
+    (["calibrate", "--urdf", "URDF", "REC", "missing.csv", "--out", "OUT.json"],
+     "recording missing.csv: file not found"),
 ])
-def test_bad_arguments_and_missing_files_are_refused_before_the_numerical_imports(tmp_path, planar2r, argv, needle):
+def test_bad_arguments_and_missing_files_are_refused_before_the_numerical_imports(tmp_path, planar2r, argv,
+                                                                                 needle):
     """Issue 27 (8): these took 1.5-1.8 s of imports before the one-line message (now ~0.1 s)."""
     rec = _rec(tmp_path / "r.csv")
     argv = [{"URDF": str(planar2r), "REC": str(rec), "OUT": str(tmp_path / "o"),
              "OUT.json": str(tmp_path / "o.json")}.get(x, x) for x in argv]
     code = ("import sys\nfrom cobot_observer.cli import main\n"
             f"rc = main({argv!r})\n"
-            f"print('RC', rc, 'HEAVY', sorted(m for m in {HEAVY[1:]!r} if m in sys.modules))")   # numpy: 0.15 s
-    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+            # numpy (0.15 s) may load, nothing heavier
+            f"print('RC', rc, 'HEAVY', sorted(m for m in {HEAVY[1:]!r} if m in sys.modules))")
+    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                        cwd=tmp_path)
     assert "RC 2 HEAVY []" in cp.stdout, (cp.stdout, cp.stderr)
     _one_error(2, cp.stderr, needle)
     assert not (tmp_path / "o").exists() and not (tmp_path / "o.json").exists()

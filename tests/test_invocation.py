@@ -18,7 +18,8 @@ VENV_BIN = Path(sys.executable).parent
 EXE = VENV_BIN / "cobot-observer"
 BARE_PATH = "/usr/local/bin:/usr/bin:/bin"          # a shell without the venv on PATH
 
-needs_script = pytest.mark.skipif(not EXE.is_file(), reason="console script not installed next to the interpreter")
+needs_script = pytest.mark.skipif(not EXE.is_file(),
+                                  reason="console script not installed next to the interpreter")
 
 
 def test_program_is_the_name_only_when_path_finds_this_program(monkeypatch, tmp_path):
@@ -29,7 +30,8 @@ def test_program_is_the_name_only_when_path_finds_this_program(monkeypatch, tmp_
     monkeypatch.chdir(tmp_path)
     assert program() == shlex.quote(str(EXE))                        # outside the cwd: absolute
     monkeypatch.chdir(VENV_BIN.parent.parent)
-    assert program() == shlex.quote(str(EXE.relative_to(VENV_BIN.parent.parent)))   # as .venv/bin/... is typed
+    # as .venv/bin/cobot-observer is typed there
+    assert program() == shlex.quote(str(EXE.relative_to(VENV_BIN.parent.parent)))
     # another cobot-observer first on PATH is not this one: the path, not the name
     other = tmp_path / "bin"
     other.mkdir()
@@ -42,13 +44,15 @@ def test_program_is_the_name_only_when_path_finds_this_program(monkeypatch, tmp_
 
 
 @needs_script
-@pytest.mark.parametrize("path", [BARE_PATH, f"{VENV_BIN}{os.pathsep}{BARE_PATH}"], ids=["no-venv", "venv-on-path"])
+@pytest.mark.parametrize("path", [BARE_PATH, f"{VENV_BIN}{os.pathsep}{BARE_PATH}"],
+                         ids=["no-venv", "venv-on-path"])
 def test_observe_next_hint_runs_as_printed(tmp_path, planar2r, path):
     """observe on an untuned model names the next commands; each runs from the same shell."""
     rec = _rec(tmp_path / "r.csv")
     env = dict(os.environ, PATH=path)
     cmd = f"{shlex.quote(str(EXE))} observe --urdf {shlex.quote(str(planar2r))} r.csv --out o --no-plot"
-    cp = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    cp = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True,
+                        timeout=120)
     assert cp.returncode == 0, cp.stderr
     line = next(ln for ln in cp.stdout.splitlines() if "next: " in ln)
     progs = re.findall(r"(\S+) (identify|diagnose|calibrate) \(", line.split("next: ", 1)[1])
@@ -56,8 +60,8 @@ def test_observe_next_hint_runs_as_printed(tmp_path, planar2r, path):
     expected = "cobot-observer" if str(VENV_BIN) in path else str(EXE)
     assert {p[0] for p in progs} == {expected}, line
     for prog, sub in progs:
-        run = subprocess.run(["bash", "-c", f"{prog} {sub} --help"], cwd=tmp_path, env=env, capture_output=True,
-                             text=True, timeout=60)
+        run = subprocess.run(["bash", "-c", f"{prog} {sub} --help"], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=60)
         assert run.returncode == 0 and "usage:" in run.stdout, (prog, sub, run.stderr)
     assert rec.is_file()
 
@@ -70,7 +74,7 @@ def test_diagnose_next_steps_name_the_program_as_the_shell_reaches_it(monkeypatc
     monkeypatch.setenv("PATH", BARE_PATH)
     cmds = next_step_commands(result)
     assert all(shlex.split(c)[0] == str(EXE) for c in cmds), cmds
-    assert shlex.split(cmds[0])[1:] == ["observe", "--urdf", "arm.urdf", "--params", "out dir/params.json", "rec.csv",
-                                        "--out", "out dir/observe"]
+    assert shlex.split(cmds[0])[1:] == ["observe", "--urdf", "arm.urdf", "--params", "out dir/params.json",
+                                        "rec.csv", "--out", "out dir/observe"]
     monkeypatch.setenv("PATH", f"{VENV_BIN}{os.pathsep}{BARE_PATH}")
     assert all(c.startswith("cobot-observer ") for c in next_step_commands(result))

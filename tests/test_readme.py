@@ -86,7 +86,8 @@ RULES = [
      "README line"),
     (r"^cobot-observer collision-force --from-csv ", "run", ""),
     (r"^cobot-observer collision-force --quick ", "not run",
-     "the same quick sweep runs in tests/test_collision_force.py (run_sweep(quick=True), what the command calls)"),
+     "the same quick sweep runs in tests/test_collision_force.py (run_sweep(quick=True), what the command "
+     "calls)"),
     (r"^cobot-observer (calibrate|score) --urdf U ", "template", "syntax with placeholders"),
 ]
 
@@ -162,7 +163,7 @@ def test_every_readme_command_has_a_rule():
     assert actions.count("activate") == 1, "one activate line"
     first_run = min(i for i, a in enumerate(actions) if a in ("run", "collect"))
     assert actions.index("activate") < first_run, "the activate line comes before every command that needs it"
-    # the commands after the install line use the venv through the activation, never through a .venv/bin/ prefix
+    # the commands after the install line use the venv through the activation, never a .venv/bin/ prefix
     after = LINES[actions.index("activate") + 1:]
     assert not [ln for ln in after if ".venv/bin/" in ln], after
     assert "run" in actions and "collect" in actions
@@ -183,7 +184,8 @@ def test_readme_commands_run_as_written_in_order(walk):
             out = argv[argv.index("--out") + 1]
             assert not out.startswith("docs/"), line
             assert (walk["root"] / out).exists(), line
-    not_run = [(line, reason) for line, action, reason, _ in walk["done"] if action in ("not run", "template")]
+    not_run = [(line, reason) for line, action, reason, _ in walk["done"]
+               if action in ("not run", "template")]
     assert all(reason for _, reason in not_run), not_run
 
 
@@ -238,16 +240,18 @@ def test_install_commands_are_valid_here():
     assert re.search(rf"^{extra.group(1)} = \[", pyproject, re.M), f"no [{extra.group(1)}] extra in pyproject.toml"
     # the activate line right after it, and it puts this venv's programs first on PATH
     assert LINES[LINES.index(line) + 1] == ACTIVATE
-    found = subprocess.run(["bash", "-c", f". {shlex.quote(str(VENV_BIN / 'activate'))} && command -v cobot-observer"],
-                           env=_clean_env(), capture_output=True, text=True)
     if (VENV_BIN / "activate").is_file():
+        activate = shlex.quote(str(VENV_BIN / "activate"))
+        found = subprocess.run(["bash", "-c", f". {activate} && command -v cobot-observer"], env=_clean_env(),
+                               capture_output=True, text=True)
         assert Path(found.stdout.strip()).resolve() == (VENV_BIN / "cobot-observer").resolve(), found
 
 
 def test_test_command_collects(walk):
     (cmd,) = [shlex.split(b) for b in SHELL if "pytest" in b]
     assert cmd[:3] == ["python", "-m", "pytest"], cmd
-    assert ".venv/bin/python -m pytest -q" in (REPO / ".ci" / "run").read_text()   # the same, without activation
+    # .ci/run runs the same, without the activation
+    assert ".venv/bin/python -m pytest -q" in (REPO / ".ci" / "run").read_text()
     cp = _ran(walk, r"^python -m pytest")
     assert cp.returncode == 0, cp.stdout[-3000:] + cp.stderr[-3000:]
     assert re.search(r"^\d+ tests? collected", cp.stdout.splitlines()[-1]), cp.stdout[-500:]

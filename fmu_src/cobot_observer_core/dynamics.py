@@ -81,7 +81,8 @@ def build_pinocchio_model(urdf_path: str | Path) -> pin.Model:
         jm = model.joints[jid]
         if jm.shortname() not in _REVOLUTE:
             name = model.names[jid]
-            kind = urdf_joints[name].type if name in urdf_joints else jm.shortname()   # the URDF's word, not pinocchio's
+            # the URDF's word for it ("prismatic"), not pinocchio's class name ("JointModelPY")
+            kind = urdf_joints[name].type if name in urdf_joints else jm.shortname()
             raise ModelError(f"URDF {path}: joint '{name}' is a {kind} joint; "
                              "only revolute joints (with limits) are supported")
     if model.nv == 0:

@@ -95,7 +95,8 @@ def fmpy_command(fmu, args: list[str], output: Path) -> str:
 
     from ..hosts.environment import EXIT_SAFE_TUNABLE
     from ..invocation import venv_tool
-    return " ".join([f"GLIBC_TUNABLES={EXIT_SAFE_TUNABLE}", venv_tool("fmpy"), "simulate", shlex.quote(str(fmu)),
+    return " ".join([f"GLIBC_TUNABLES={EXIT_SAFE_TUNABLE}", venv_tool("fmpy"), "simulate",
+                     shlex.quote(str(fmu)),
                      *map(shlex.quote, args), "--output-file", shlex.quote(str(output))])
 
 

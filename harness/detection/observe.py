@@ -38,7 +38,8 @@ def collision_events(t: np.ndarray, flags: np.ndarray, r: np.ndarray, joint_name
         jj = int(np.argmax(a.max(axis=0)))
         events.append({"start": float(t[k]), "end": float(t[j]),
                        "joints": [joint_names[i] for i in np.flatnonzero(flags[seg].any(axis=0))],
-                       "peak": float(a.max()), "peak_joint": joint_names[jj], "still_flagged_at_end": j == N - 1})
+                       "peak": float(a.max()), "peak_joint": joint_names[jj],
+                       "still_flagged_at_end": j == N - 1})
         k = j + 1
     return events
 
@@ -47,7 +48,8 @@ def event_text(e: dict, kind: str = "collision event") -> str:
     """One event for a reader: its time span, or its start and that it is still flagged at the end."""
     joints = ", ".join(e["joints"])
     if e.get("still_flagged_at_end"):
-        return f"{kind} from {e['start']:.3f} s ({joints}): still flagged at the end of the recording ({e['end']:.3f} s)"
+        return (f"{kind} from {e['start']:.3f} s ({joints}): still flagged at the end of the recording "
+                f"({e['end']:.3f} s)")
     return f"{kind} {e['start']:.3f}–{e['end']:.3f} s ({joints})"
 
 

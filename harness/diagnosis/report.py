@@ -63,8 +63,8 @@ def tolerated_rise_text(x: dict) -> str:
     ch = change_text(x["without"], x["with"])
     how = f"is {ch} with it" if ch.startswith("unchanged") else f"rises with it, {ch}"
     return (f"- stays although {x['joint']}'s held-out RMSE {how}: by less than the rule's tolerance "
-            f"{_fmt(x['tolerance'], 'N·m')} (a tenth of that joint's practical floor), a change this data does "
-            "not resolve")
+            f"{_fmt(x['tolerance'], 'N·m')} (a tenth of that joint's practical floor), a change this data "
+            "does not resolve")
 
 
 def parameter_text(effect: str, p: dict, unc: dict) -> str:

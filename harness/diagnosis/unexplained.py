@@ -103,8 +103,8 @@ def periodic_caveats(c: dict, joint: str, periodic_motion: bool) -> list[str]:
         out.append(f"at the edge of the search range (1..{c['tried']} periods per turn): the true period "
                    "may lie beyond it")
     if periodic_motion and c["joint_angle"] != joint:
-        out.append(f"the excitation is periodic, so {c['joint_angle']}'s angle repeats in step with {joint}'s "
-                   f"motion: a pattern in it can be an artefact of the excitation (a motion of "
+        out.append(f"the excitation is periodic, so {c['joint_angle']}'s angle repeats in step with "
+                   f"{joint}'s motion: a pattern in it can be an artefact of the excitation (a motion of "
                    f"{c['joint_angle']} alone would separate them)")
     return out
 
