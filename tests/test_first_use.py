@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -51,6 +52,30 @@ def test_help_imports_nothing_heavy_and_is_fast():
         subprocess.run([exe, "--help"], capture_output=True, check=True, timeout=60)
         best = min(best, time.perf_counter() - t0)
     assert best < 1.0, f"cobot-observer --help took {best:.2f} s"
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["diagnose", "--urdf", "URDF", "REC", "--out", "OUT", "--holdout", "2"], "--holdout must be in"),
+    (["diagnose", "--urdf", "missing.urdf", "REC", "--out", "OUT"], "URDF missing.urdf: file not found"),
+    (["observe", "--urdf", "URDF", "missing.csv", "--out", "OUT"], "recording missing.csv: file not found"),
+    (["calibrate", "--urdf", "URDF", "REC", "missing.csv", "--out", "OUT.json"],
+     "recording missing.csv: file not found"),
+])
+def test_bad_arguments_and_missing_files_are_refused_before_the_numerical_imports(tmp_path, planar2r, argv,
+                                                                                 needle):
+    """Issue 27 (8): these took 1.5-1.8 s of imports before the one-line message (now ~0.1 s)."""
+    rec = _rec(tmp_path / "r.csv")
+    argv = [{"URDF": str(planar2r), "REC": str(rec), "OUT": str(tmp_path / "o"),
+             "OUT.json": str(tmp_path / "o.json")}.get(x, x) for x in argv]
+    code = ("import sys\nfrom cobot_observer.cli import main\n"
+            f"rc = main({argv!r})\n"
+            # numpy (0.15 s) may load, nothing heavier
+            f"print('RC', rc, 'HEAVY', sorted(m for m in {HEAVY[1:]!r} if m in sys.modules))")
+    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                        cwd=tmp_path)
+    assert "RC 2 HEAVY []" in cp.stdout, (cp.stdout, cp.stderr)
+    _one_error(2, cp.stderr, needle)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o.json").exists()
 
 
 def _parsers(ap, path=()):
@@ -150,7 +175,9 @@ def test_plausibility_finds_degrees_gaps_and_frozen_samples(tmp_path):
     good = read_recording(_rec(tmp_path / "g.csv"))
     assert plausibility_problems(good) == []
     deg = read_recording(_rec(tmp_path / "d.csv", scale=100.0))
-    assert "degrees" in [k for k, _ in plausibility_problems(deg)]
+    found = [m for k, m in plausibility_problems(deg) if k == "degrees"]
+    assert found
+    assert re.search(r"reaches \d+\.\d rad, more than 2 turns", found[0]), found   # a number with its unit
     N, n = 400, 2
     t = np.arange(N) * 0.01
     t[200:] += 0.5                                           # a 0.5 s hole
