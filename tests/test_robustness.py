@@ -325,6 +325,9 @@ def command_table(f) -> dict[str, dict]:
         "diagnose": {"recording": lambda p, o: ["diagnose", "--urdf", u, p, "--out", o, "--no-plot"],
                      "params": lambda p, o: ["diagnose", "--urdf", u, "--params", p, g, "--out", o,
                                              "--no-plot"]},
+        "score": {"recording": lambda p, o: ["score", "--urdf", u, p, "--labels", "label", "--out", o, "--no-plot"],
+                  "params": lambda p, o: ["score", "--urdf", u, "--params", p, g, "--labels", "label", "--out", o,
+                                          "--no-plot"]},
         "cosim": {"json": lambda p, o: ["cosim", p, "--out", o, "--no-plot"]},
         "campaign": {"json": lambda p, o: ["campaign", p, "--out", o]},
         "collision-force": {"csv": lambda p, o: ["collision-force", "--from-csv", p, "--out", o]},
@@ -350,7 +353,7 @@ def _cases():
             "non_monotonic_time", "duplicate_time", "huge"]
     table = {"build": ["urdf", "params"], "observe": ["recording", "urdf", "params"],
              "identify": ["recording", "params"], "calibrate": ["recording", "params"],
-             "diagnose": ["recording", "params"], "cosim": ["json"],
+             "diagnose": ["recording", "params"], "score": ["recording", "params"], "cosim": ["json"],
              "campaign": ["json"], "collision-force": ["csv"], "hosts": ["json", "recording6", "fmu"]}
     for cmd, kinds in table.items():
         for kind in kinds:
