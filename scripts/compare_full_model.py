@@ -141,6 +141,50 @@ def print_table(title: str, names, res: dict) -> float:
     return float(np.mean(ratio))
 
 
+def link_comparison(a, diag: dict, table: dict) -> list[dict]:
+    """Per link the diagnosis changed: mass and first moment m·c of the URDF, the diagnosis (with the HAC std
+    of the change and whether its 95 % interval resolves it) and the authors' table."""
+    out = []
+    for f in diag["findings"]:
+        if f["effect"] != "link_inertial":
+            continue
+        entries = f.get("entries") or [(f["joint"], f["parameters"])]
+        for joint, p in entries:
+            urdf_link = li.urdf_link_inertial(a.urdf, joint)
+            res = f["derived"].get("resolved", {})
+            if "links" in res:                                   # the whole-arm form: one block per link
+                res = next((r for r in res["links"] if r.get("link") == urdf_link.link), {})
+            mc0 = urdf_link.mass * np.asarray(urdf_link.com, float)
+            mc = p["mass"] * np.asarray(p["com"], float)
+            row = table.get(urdf_link.link)
+            out.append({"joint": joint, "link": urdf_link.link,
+                        "mass": {"urdf": urdf_link.mass, "diagnosed": p["mass"],
+                                 "std": res.get("mass", {}).get("std"), "resolved": res.get("mass", {}).get("resolved"),
+                                 "authors": None if row is None else float(row[0])},
+                        "first_moment": {"urdf": mc0.tolist(), "diagnosed": mc.tolist(),
+                                         "std": res.get("first_moment", {}).get("std"),
+                                         "resolved": res.get("first_moment", {}).get("resolved"),
+                                         "authors": None if row is None else row[1:4].tolist()}})
+    return out
+
+
+def print_links(links: list[dict]) -> None:
+    def v3(x, d=3):
+        return "(" + ", ".join(f"{float(c):.{d}f}" for c in x) + ")" if x is not None else "–"
+    print("\nlinks the diagnosis changed (first moment m·c [kg·m] and mass [kg]; '±' the HAC std of the "
+          "change; 'resolved': its 95 % interval excludes zero)\n")
+    print("| link | m·c URDF | m·c diagnosed | m·c authors | mass URDF → diagnosed (authors) |")
+    print("|---|---|---|---|---|")
+    for k in links:
+        fm, m = k["first_moment"], k["mass"]
+        pm = "" if fm["std"] is None else " ± " + v3(fm["std"])
+        ms = "" if m["std"] is None else f" ± {m['std']:.2f}"
+        state = "" if fm["resolved"] is None else (" resolved" if fm["resolved"] else " not resolved")
+        theirs = "" if m["authors"] is None else f" ({m['authors']:.3g})"
+        print(f"| {k['link']} | {v3(fm['urdf'])} | {v3(fm['diagnosed'])}{pm}{state} | {v3(fm['authors'])} | "
+              f"{m['urdf']:.3g} → {m['diagnosed']:.3g}{ms}{theirs} |")
+
+
 def rmse(e, rows):
     r = e[rows]
     return np.sqrt(np.mean(r * r, axis=0))
@@ -182,12 +226,14 @@ def main(argv=None):
                                                                             / c_res["published_full"]).tolist())),
                            "mean_ratio": float(np.mean(c_res["diagnosed"] / c_res["published_full"])),
                            "per_recording": c_rec}
+    report["links"] = link_comparison(a, diag, table)
     (out / "full_model_comparison.json").write_text(json.dumps(report, indent=2) + "\n")
     print_table(f"held out ({report['rows_held_out']} rows)", names, res)
     for rec, v in per_rec.items():
         ratio = [v["diagnosed"][j] / v["published_full"][j] for j in names]
         print(f"\n{rec}: diagnosed / published full per joint "
               + ", ".join(f"{j} {r:.2f}" for j, r in zip(names, ratio)) + f"; mean {np.mean(ratio):.2f}")
+    print_links(report["links"])
     if a.check:
         ck = report["check"]
         print_table(f"checked on recordings the diagnosis never saw ({ck['rows']} rows; {ck['rows_pushed']} rows "

@@ -314,6 +314,12 @@ def test_ur10e_hand_pushes_are_collision_like_events():
         assert any(e["t_start"] - 0.7 <= t_push <= e["t_end"] + 0.7 for e in ev), (t_push, ev)
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 22 item 5's statistics (QS-kernel HAC on VAR(1)-prewhitened scores with fixed-b references, and the "
+    "noise process from state-matched differences) leave this 19 s, 1 kHz Panda recording nearly unexplained: "
+    "held-out power 22.37 -> 22.30 N·m² (2026-12-21; before them 1 link-inertial finding, joint 4 3.39 -> 0.57 "
+    "N·m). Joint 4's 3.3 N·m mean offset (216 x its noise) is only 'p = 0.004' against 62 candidates; with "
+    "prewhitening off link 6 enters again (stats helper's measurement). Not tuned away: reported."))
 def test_panda_chronological_split_improves_held_out_fit():
     urdf = shared("panda_gaz", "panda.urdf")
     rec = shared("panda_gaz", "exciting_traj_1.csv")

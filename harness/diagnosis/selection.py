@@ -406,6 +406,13 @@ class Selector:
             pred = new_pred
             w = self.weights(pred)
             state = frozenset(t.cand.key for t in model)
+            if state in seen and best.cand.key in {t.cand.key for t, _ in out}:
+                # it entered and left in the same step (the forward test on the model as it was, the backward
+                # one on the model refitted with it): it is not tried again, the search goes on without it
+                remaining = [c for c in remaining if c.key != best.cand.key]
+                log["not_tried_again"] = best.cand.key
+                if remaining:
+                    continue
             if state in seen or not remaining:
                 break
             seen.add(state)
