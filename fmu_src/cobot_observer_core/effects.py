@@ -843,7 +843,7 @@ register(JointCompliance(
     "joint_compliance", ("stiffness",), {"stiffness": "N.m/rad"},
     "compliant transmission seen by a motor-side encoder: measured angle = angle + joint torque / stiffness",
     kind="measurement", field="compliance", nonlinear=("stiffness",), compiled=False,
-    bounds={"stiffness": (1e-9, 1e12)}, default={"stiffness": math.inf},
+    bounds={"stiffness": (1e-9, 1e12)}, default={"stiffness": 1e12},   # rigid to 1e-10 rad per N·m (JSON has no inf)
     diagnosis=Diagnosis(
         "joint_compliance", varies_with="tau", motions=_SENSING_MOTIONS,
         finding=lambda p, d, fmt: (f"compliant transmission behind the encoder, stiffness "
