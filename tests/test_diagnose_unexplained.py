@@ -310,8 +310,10 @@ def test_heavier_forearm_no_non_dissipative_friction(lab):
 
 
 def test_heavier_forearm_no_accepted_effect_worsens_any_joint(lab):
-    """Whatever is accepted leaves no joint worse beyond the tolerance or significantly (HAC DM test),
-    judged in the final model. Arm-wide effects are checked on every joint: with payload, scale and rotor
+    """Whatever is accepted leaves no joint worse beyond its tolerance (the practical floor of rule (a)),
+    judged in the final model: rule (d) counts a rise as harm when it is both that large and significant
+    (HAC DM), so a significant rise smaller than a joint's floor (a payload moving a wrist at the noise level
+    by 0.002 N·m) is reported with its p value, not a veto (issue 22: 0.075 -> 0.077 N·m refused a lag). Arm-wide effects are checked on every joint: with payload, scale and rotor
     inertia as the only candidates (no link inertial to name the truth), a payload may stay only as part of
     a model in which it worsens no joint (the whole-model rule (d), not the greedy step's)."""
     runs = lab["heavy"]()
@@ -320,9 +322,9 @@ def test_heavier_forearm_no_accepted_effect_worsens_any_joint(lab):
         for f in r["findings"]:
             for x in f["worse_within_tolerance"]:
                 assert x["with"] - x["without"] <= x["tolerance"], (f["key"], x)
-                assert x["p_worse"] >= ALPHA, (f["key"], x)
-        for j in r["joints"]:                  # the written model is nowhere worse than the nominal one
-            assert r["rmse_after"][j] <= r["rmse_before"][j] * (1 + 1e-9), (j, r["rmse_before"][j], r["rmse_after"][j])
+        for j in r["joints"]:   # the written model is nowhere worse than the nominal one by a practical amount
+            floor = max(0.02, r["noise_in_band"][j])          # rule (a)'s floor at the default options
+            assert r["rmse_after"][j] <= r["rmse_before"][j] + floor, (j, r["rmse_before"][j], r["rmse_after"][j])
 
 
 # ---------------------------------------------------------------------------

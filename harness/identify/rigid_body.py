@@ -29,6 +29,7 @@ from ..diagnosis.fitting import Fit, Term
 from ..diagnosis.library import MOVING, Context, LinearFriction, Offset, RotorInertia
 from ..diagnosis.rigid_body import ArmInertials
 from ..diagnosis.signals import Options, make_dataset
+from ..diagnosis.stats import hac_for
 from ..diagnosis.uncertainty import uncertainty
 from ..outputs import staged_output, write_json
 from ..plots import plt
@@ -133,8 +134,7 @@ def identify_rigid_body(urdf, params, recordings, out, validate=(), plot: bool =
     w = 1.0 / np.maximum(np.sqrt(np.mean(r * r, axis=0)), np.maximum(ds.noise, 1e-9))
     terms, th = fit_rigid_body(ctx, w)
     fit = _fit_of(terms, th, n)
-    dt = np.median(np.diff(ds.t[ds.seg_id == ds.seg_id[0]]))
-    unc = uncertainty(fit, ctx.e, w, ds.fit_rows, max(1, round(opt.hac_min_window / dt)))
+    unc = uncertainty(fit, ctx.e, w, ds.fit_rows, hac_for(ds, opt.hac_min_window))
     arm = terms[0].cand
     p_arm = fit.term_params(0)
     derived = arm.derived(p_arm, unc[0].get("_cov"))
