@@ -143,16 +143,10 @@ def test_noise_only_recording_no_finding_nothing_above_noise(lab):
     assert s in r["report_md"]
 
 
-def test_each_structure_pattern_is_found_on_a_known_residual(lab):
-    """The structure tests on the noise-only recording's residual plus one known pattern per joint:
-    each is listed first, with its own words; the untouched joint gets none.
 
-    j2's pattern grows with the model torque (load-dependent friction). Where the data cannot tell that
-    growth from growth with |qd| (the tool says so: ``not_told_apart``), either name is right; only
-    what the data tells apart is asserted."""
+def _nominal_context(lab):
+    """(model, options, data set, Context) of the nominal model on the noise-only plant run."""
     from cobot_observer.diagnosis.library import Context
-    from cobot_observer.diagnosis.pipeline import selector_lag
-    from cobot_observer.diagnosis.unexplained import unexplained
     from cobot_observer.recording import read_recording
     from cobot_observer_core import load_model
     r = lab["run"]("none", [])
@@ -160,7 +154,18 @@ def test_each_structure_pattern_is_found_on_a_known_residual(lab):
     model = load_model(urdf, lab["nominal"])
     opt = Options()
     ds = make_dataset([read_recording(r["recording"], model.n)], [], model.n, opt)
-    ctx = Context(ds, model)
+    return model, opt, ds, Context(ds, model)
+
+def test_each_structure_pattern_is_found_on_a_known_residual(lab):
+    """The structure tests on the noise-only recording's residual plus one known pattern per joint:
+    each is listed first, with its own words; the untouched joint gets none.
+
+    j2's pattern grows with the model torque (load-dependent friction). Where the data cannot tell that
+    growth from growth with |qd| (the tool says so: ``not_told_apart``), either name is right; only
+    what the data tells apart is asserted."""
+    from cobot_observer.diagnosis.pipeline import selector_lag
+    from cobot_observer.diagnosis.unexplained import unexplained
+    model, opt, ds, ctx = _nominal_context(lab)
     e, t = ctx.e.copy(), ds.t
     e[:, 0] += 0.2 * np.sin(7 * ds.q[:, 0] + 0.4)                                  # 7 periods per turn of j1
     tau = ctx.tau_model
@@ -187,18 +192,10 @@ def test_periodic_patterns_carry_their_caveats(lab):
     """Issue 27 (6): on the Fourier excitation (periodic, 5 s) a pattern of one joint's residual that
     is periodic in another joint's angle is said to possibly be an artefact of the excitation; one in
     the joint's own angle is not; a peak at the top of the 1..100 search is said to be at its edge."""
-    from cobot_observer.diagnosis.library import Context
     from cobot_observer.diagnosis.pipeline import selector_lag
     from cobot_observer.diagnosis.unexplained import (MAX_PERIODS, motion_is_periodic, periodic_caveats,
                                                        short_text, unexplained)
-    from cobot_observer.recording import read_recording
-    from cobot_observer_core import load_model
-    r = lab["run"]("none", [])
-    urdf, _ = model_files("cobot6r")
-    model = load_model(urdf, lab["nominal"])
-    opt = Options()
-    ds = make_dataset([read_recording(r["recording"], model.n)], [], model.n, opt)
-    ctx = Context(ds, model)
+    model, opt, ds, ctx = _nominal_context(lab)
     moving = [k for k in range(model.n) if np.ptp(ds.q[ds.test_rows, k]) >= 0.2]
     assert motion_is_periodic(ds, ds.test_rows, moving)
     e = ctx.e.copy()

@@ -50,6 +50,18 @@ def body_Y(ctx: Context) -> np.ndarray:
     return ctx._body_Y
 
 
+
+def best_of_starts(resid, jac, starts, lo, hi, max_nfev: int, fallback: np.ndarray) -> np.ndarray:
+    """The bounded least-squares optimum (trust-region reflective) of the best of several starts, each
+    moved just inside the box; ``fallback`` if none improves on an infinite cost."""
+    best, cost = fallback, np.inf
+    for x0 in starts:
+        x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+        res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=max_nfev, x_scale="jac")
+        if res.cost < cost:
+            best, cost = res.x, res.cost
+    return best
+
 class LinkInertial(Candidate):
     """link_inertial on joint j: the inertial of j's child link (10 log-Cholesky parameters)."""
 
@@ -174,12 +186,7 @@ class LinkInertial(Candidate):
         t0, L = self.theta0, self.L                          # a box no sane link leaves (log scale for
         lo = np.concatenate([t0[:4] - [2.3, 5, 5, 5], [-2 * L] * 3, self.c0 - 2 * L])   # mass, V's diagonal)
         hi = np.concatenate([t0[:4] + [2.3, 5, 5, 5], [2 * L] * 3, self.c0 + 2 * L])
-        best, cost = self.theta0, np.inf
-        for x0 in starts:
-            x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
-            res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=60, x_scale="jac")
-            if res.cost < cost:
-                best, cost = res.x, res.cost
+        best = best_of_starts(resid, jac, starts, lo, hi, 60, self.theta0)
         self._cache["last"] = best
         return best
 

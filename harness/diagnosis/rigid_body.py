@@ -22,9 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 from cobot_observer_core import inertials as li
-from scipy.optimize import least_squares
 
-from .inertial import IDENTIFIABLE, LinkInertial, body_Y, resolved_change
+from .inertial import IDENTIFIABLE, LinkInertial, best_of_starts, body_Y, resolved_change
 from .library import Candidate
 
 #: a link whose fitted inertial differs from its nominal one by less than this (relative, in the
@@ -181,12 +180,7 @@ class ArmInertials(Candidate):
         lo = np.concatenate([k.theta0 - np.r_[2.3, 5, 5, 5, [2 * k.L] * 3, [2 * k.L] * 3] for k in self.links])
         hi = np.concatenate([k.theta0 + np.r_[2.3, 5, 5, 5, [2 * k.L] * 3, [2 * k.L] * 3] for k in self.links])
         starts = [self._cache.get("last", self.theta0), theta]
-        best, cost = self.theta0, np.inf
-        for x0 in starts:
-            x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
-            res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=80, x_scale="jac")
-            if res.cost < cost:
-                best, cost = res.x, res.cost
+        best = best_of_starts(resid, jac, starts, lo, hi, 80, self.theta0)
         self._cache["last"] = best
         return best
 
@@ -242,20 +236,25 @@ class ArmInertials(Candidate):
         return {"A": A, "independent": I, "names": [label(i) for i in range(len(self.pi0))],
                 "units": [self.PARAM_UNITS[i % 10] for i in I]}
 
-    def base_change(self, p: dict, cov) -> list[dict]:
-        """Each base parameter's change from the URDF with its HAC std (delta method), largest |z| first."""
-        bp = self.base_parameters()
-        A = bp["A"]
-        keys, C, v0 = cov
-        pi_of = lambda v: self._pi_of_flat(keys, v)
+    def _pi_jacobian(self, keys, v0: np.ndarray) -> np.ndarray:
+        """d(every link's 10 parameters)/d(the finding's flat parameters), forward differences."""
+        base = self._pi_of_flat(keys, v0)
         G = np.zeros((len(self.pi0), len(v0)))
         for i in range(len(v0)):
             h = 1e-7 * max(abs(v0[i]), 1e-3)
             x = v0.copy()
             x[i] += h
-            G[:, i] = (pi_of(x) - pi_of(v0)) / h
+            G[:, i] = (self._pi_of_flat(keys, x) - base) / h
+        return G
+
+    def base_change(self, p: dict, cov) -> list[dict]:
+        """Each base parameter's change from the URDF with its HAC std (delta method), largest |z| first."""
+        bp = self.base_parameters()
+        A = bp["A"]
+        keys, C, v0 = cov
+        G = self._pi_jacobian(keys, v0)
         AG = A @ G
-        db = A @ (pi_of(v0) - self.pi0)
+        db = A @ (self._pi_of_flat(keys, v0) - self.pi0)
         sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", AG, C, AG), 0.0))
         out = []
         for i in range(len(db)):
@@ -285,15 +284,8 @@ class ArmInertials(Candidate):
             return [("base parameter", 0.0, float("nan"))]
         keys, C, v0 = cov
         U, _ = self.base_directions()
-        pi_of = lambda v: self._pi_of_flat(keys, v)
-        d = (pi_of(v0) - self.pi0) / self.scale
-        G = np.zeros((len(self.pi0), len(v0)))
-        for i in range(len(v0)):
-            h = 1e-7 * max(abs(v0[i]), 1e-3)
-            x = v0.copy()
-            x[i] += h
-            G[:, i] = (pi_of(x) - pi_of(v0)) / h
-        G /= self.scale[:, None]
+        d = (self._pi_of_flat(keys, v0) - self.pi0) / self.scale
+        G = self._pi_jacobian(keys, v0) / self.scale[:, None]
         out = []
         for k, u in enumerate(U):
             g = u @ G
