@@ -120,6 +120,25 @@ def test_paper_sim2_iiwa(tmp_path):
     assert unc["false_alarms"] > 0      # the paper's 8 N.m threshold is not free of false alarms here
 
 
+def test_paper_sim2_as_published(tmp_path):
+    # the paper's setting: the plant's friction is the observer's own Coulomb + viscous law
+    s = run_scenario(SCEN / "paper_sim2_iiwa_as_published.json", tmp_path / "s2p", progress=False, plot=False,
+                     ssp=False)
+    comp, unc = s["observers"]["compensated"], s["observers"]["uncompensated"]
+    # the paper: "after compensation, the threshold value was set much lower (i.e. 1 Nm), and the collision
+    # was able to be detected" -- detected, no false alarm, and 1 N.m is above the contact-free residual
+    assert comp["detected"] and comp["false_alarms"] == 0 and comp["detection_delay"] < 0.1
+    assert comp["clean_threshold"] < 1.0 and comp["detected_at_clean_threshold"]
+    # the paper: "the small collision force never reached the threshold value of 8 Nm" (uncompensated):
+    # the 8 N contact's torque stays below 8 N.m on every joint, and above the contact-free residual
+    # (friction) the contact is not detected
+    assert max(pj["peak_external_torque"] for pj in unc["per_joint"].values()) < 8.0
+    assert unc["clean_threshold"] > 8.0 and not unc["detected_at_clean_threshold"]
+    # this arm's friction (up to 12.2 N.m Coulomb on joint 1) alone crosses 8 N.m during the motion: the
+    # flag is already up when the contact starts (delay 0), so `detected` here is friction's, not the contact's
+    assert unc["false_alarms"] >= 1 and unc["detection_delay"] == 0.0
+
+
 def test_paper_sim2_ssp_keeps_both_observers_apart(tmp_path):
     s = run_scenario(SCEN / "paper_sim2_iiwa.json", tmp_path / "s2", stop_time=2.5, progress=False,
                      plot=False, ssp_check=True)

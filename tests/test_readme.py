@@ -81,6 +81,9 @@ RULES = [
     (r"^cobot-observer cosim models/scenarios/paper_sim2_iiwa\.json ", "not run",
      "45 s here; the same scenario runs in full in tests/test_cosim.py::test_paper_sim2_iiwa and with the "
      "SSP check in ::test_paper_sim2_ssp_keeps_both_observers_apart (run_scenario, what cosim calls)"),
+    (r"^cobot-observer cosim models/scenarios/paper_sim2_iiwa_as_published\.json ", "not run",
+     "35 s here; the same scenario runs in full in tests/test_cosim.py::test_paper_sim2_as_published "
+     "(run_scenario, what cosim calls)"),
     (r"^cobot-observer collision-force --ur10e ", "not run",
      "minutes (the README: about 5 min on 2 idle cores) and ../shared/data; its quick variant is the next "
      "README line"),
