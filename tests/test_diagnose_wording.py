@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from cobot_observer.diagnosis.report import change_text, tolerated_rise_text
+from cobot_observer.diagnosis.report import change_text, explained_shares, shares_table, tolerated_rise_text
 
 
 def test_a_change_is_shown_with_the_digits_it_needs_or_said_to_be_none():
@@ -28,3 +28,18 @@ def test_a_tolerated_rise_never_reads_x_to_x():
             in line), line
     same = tolerated_rise_text({"joint": "j1", "without": 2.25, "with": 2.25 + 1e-12, "tolerance": 0.01})
     assert "held-out RMSE is unchanged at 2.25 N·m with it" in same and "→" not in same
+
+
+def test_the_report_states_the_total_each_joint_s_accepted_effects_explain():
+    """Issue 27 (4): per-finding shares that add to 5 % on a joint whose residual power fell 99 % came without
+    a total; the report states both, and says why they differ."""
+    def finding(joint, share):
+        return {"where": {"joint": joint}, "explained_fraction": share}
+    result = {"joints": ["j1", "j2"], "rmse_before": {"j1": 10.0, "j2": 1.0}, "rmse_after": {"j1": 1.0, "j2": 1.0},
+              "findings": [finding("j1", 0.03), finding("j1", 0.02)]}
+    x = explained_shares(result)
+    assert math.isclose(x["j1"]["total"], 0.99) and math.isclose(x["j1"]["sum_of_findings"], 0.05)
+    assert x["j1"]["findings"] == 2 and x["j2"]["total"] == 0.0 and x["j2"]["findings"] == 0
+    md = "\n".join(shares_table(result))
+    assert "| j1 | 99% | 5% | 2 |" in md and "| j2 | 0% | 0% | 0 |" in md
+    assert "need not add up to the total" in md

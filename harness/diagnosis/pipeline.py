@@ -138,7 +138,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
              plot: bool = True, command: str | None = None, show_progress: bool = True,
              force: bool = False) -> dict:
     """Run the whole diagnosis and write DIR/diagnosis.json, params.json, report.md (+ PNGs)."""
-    from .report import write_report
+    from .report import explained_shares, write_report
 
     opt = opt or Options()
     model = load_model(urdf, params)
@@ -227,6 +227,7 @@ def diagnose(urdf: str | Path, params: str | Path | None, recordings: list[str |
         if compare is not None:
             cmp = model_rmse(urdf, compare, ds, test)
             result["compare"] = {"params_file": str(compare), "rmse": dict(zip(names, cmp.tolist()))}
+        result["explained_shares"] = explained_shares(result)     # per joint: together vs the findings' sum
         write_report(stage, result, ctx, final, sel, plot=plot)
         write_json(stage / "diagnosis.json", result)
     return result

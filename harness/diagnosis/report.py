@@ -293,6 +293,32 @@ def unexplained_section(result: dict) -> list[str]:
     return L + [""]
 
 
+def explained_shares(result: dict) -> dict[str, dict]:
+    """Per joint: the share of its nominal held-out residual power all accepted effects explain together
+    (1 - after² / before²) and the sum of the shares its findings state (each one leave-one-out: the final
+    model without it -> with it, so overlapping effects do not add up to the total)."""
+    out = {}
+    for j in result["joints"]:
+        b, a = result["rmse_before"][j], result["rmse_after"][j]
+        own = [f["explained_fraction"] for f in result["findings"]
+               if f["where"]["joint"] == j and f.get("explained_fraction") is not None]
+        out[j] = {"total": 1.0 - (a / b) ** 2 if b > 0 else None, "sum_of_findings": float(sum(own)),
+                  "findings": len(own)}
+    return out
+
+
+def shares_table(result: dict) -> list[str]:
+    """Markdown: what the accepted effects explain per joint, together and as the findings state it."""
+    L = ["Share of each joint's nominal held-out residual power that the accepted effects explain:", "",
+         "| joint | all accepted effects together | sum of its findings' stated shares | findings |",
+         "|---|---|---|---|"]
+    for j, x in explained_shares(result).items():
+        tot = "" if x["total"] is None else f"{x['total']:.0%}"
+        L.append(f"| {j} | {tot} | {x['sum_of_findings']:.0%} | {x['findings']} |")
+    return L + ["", "A finding's share is its own (the final model without it → with it); effects that overlap "
+                    "on a joint explain part of the same torque, so their shares need not add up to the total."]
+
+
 def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) -> None:
     names = result["joints"]
     L = ["# Sim-to-real mismatch diagnosis", ""]
@@ -335,6 +361,8 @@ def write_report(stage: Path, result: dict, ctx, final, sel, plot: bool = True) 
         L.append(row)
     if has_cmp:
         L += ["", f"compare = the nominal model with `{result['compare']['params_file']}`."]
+    if result["findings"]:
+        L += ["", *shares_table(result)]
     L += ["", (f"`params.json` = the input parameters + the accepted effects; reloaded through `load_model` it "
               f"reproduces the held-out RMSE above to {result['check_params_file']['max_abs_difference']:.2g} N·m."),
           ""]
