@@ -26,6 +26,21 @@ def ur10e_urdf():
     return shared("ur10e", "ur10e.urdf")
 
 
+@pytest.fixture(scope="session")
+def ur10e_diagnosis(tmp_path_factory):
+    """One diagnosis of the real UR10e for every test that checks it (a minute of CI each): fit on the
+    50 s excitation, held out on the two others, compared with the published friction + rotor inertia.
+    Returns (result, output folder)."""
+    from cobot_observer.diagnosis import diagnose
+    urdf = shared("ur10e", "ur10e.urdf")
+    rec = [shared("ur10e", "recordings", f) for f in
+           ("20_02_12-50sec_12harm.csv", "20_02_19_14harm50sec.csv", "20_02_05-20sec_12harm.csv")]
+    published = Path(__file__).resolve().parents[1] / "docs" / "diagnosis_ur10e" / "published_params.json"
+    out = tmp_path_factory.mktemp("ur10e") / "o"
+    r = diagnose(urdf, None, rec[:1], out, validate=rec[1:], compare=published, plot=False, show_progress=False)
+    return r, out
+
+
 @pytest.fixture
 def planar2r(tmp_path):
     from arms import planar_2r_urdf

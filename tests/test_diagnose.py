@@ -284,15 +284,8 @@ def test_cli_recording_of_another_arm_is_refused(lab, tmp_path, capsys):
 # ---------------------------------------------------------------------------
 # real robots (skipped when ../shared/data is absent)
 # ---------------------------------------------------------------------------
-def test_ur10e_held_out_fit_improves_and_beats_published_friction():
-    urdf = shared("ur10e", "ur10e.urdf")
-    fit = shared("ur10e", "recordings", "20_02_12-50sec_12harm.csv")
-    val = shared("ur10e", "recordings", "20_02_19_14harm50sec.csv")
-    published = Path(__file__).resolve().parents[1] / "docs" / "diagnosis_ur10e" / "published_params.json"
-    import tempfile
-    with tempfile.TemporaryDirectory() as tmp:
-        r = diagnose(urdf, None, [fit], Path(tmp) / "o", validate=[val], compare=published, plot=False,
-                     show_progress=False)
+def test_ur10e_held_out_fit_improves_and_beats_published_friction(ur10e_diagnosis):
+    r, _ = ur10e_diagnosis          # fit on one excitation, held out on the two others (conftest.py)
     before, after, pub = r["rmse_before"], r["rmse_after"], r["compare"]["rmse"]
     for j in r["joints"]:
         assert after[j] <= 0.5 * before[j], (j, before[j], after[j])

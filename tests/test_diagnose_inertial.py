@@ -211,11 +211,10 @@ def test_links_the_motion_cannot_tell_apart_are_written_as_their_class(lab):  # 
 # against the authors' full identified model (their link inertials + friction + rotor inertia), which is
 # evaluated at run time by scripts/compare_full_model.py and never enters the diagnosis
 # ---------------------------------------------------------------------------
-def test_ur10e_diagnosis_against_the_authors_full_model(tmp_path):
+def test_ur10e_diagnosis_against_the_authors_full_model(ur10e_diagnosis):
     import importlib.util
     from pathlib import Path
 
-    from cobot_observer.diagnosis import diagnose
     from conftest import shared
     urdf = shared("ur10e", "ur10e.urdf")
     table = shared("ur10e", "authors_rigid_body_parameters.txt")
@@ -223,8 +222,7 @@ def test_ur10e_diagnosis_against_the_authors_full_model(tmp_path):
            ("20_02_12-50sec_12harm.csv", "20_02_19_14harm50sec.csv", "20_02_05-20sec_12harm.csv")]
     root = Path(__file__).resolve().parents[1]
     published = root / "docs" / "diagnosis_ur10e" / "published_params.json"
-    out = tmp_path / "o"
-    r = diagnose(urdf, None, rec[:1], out, validate=rec[1:], compare=published, plot=False, show_progress=False)
+    r, out = ur10e_diagnosis        # the session's one UR10e diagnosis (conftest.py)
     spec = importlib.util.spec_from_file_location("compare_full_model", root / "scripts" / "compare_full_model.py")
     cmp = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cmp)
